@@ -1,0 +1,29 @@
+# dmap-reconstruct: one image (or synthetic sample) in, garment + pattern + body out.
+# Every stage group's options are the registered plugins (run `dmap-plugins`); they are stored
+# in Hydra's ConfigStore from each plugin's config dataclass, so no YAML file is needed per option.
+defaults:
+  - paths: default
+  - pipeline: default
+  - segmenter: oracle
+  - normal_estimator: oracle
+  - body_estimator: oracle
+  - back_normal_model: oracle
+  - mapping_model: oracle
+  - garment_prior: oracle
+  - body_refiner: none
+  - garment_refiner: none
+  - _self_
+  - experiment: null
+
+# What to reconstruct: a synthetic sample (.npz) or an image file.
+input: ${paths.examples_dir}/synthetic_skirt.npz
+# Where results go. Defaults to Hydra's run directory; give output_dir=... to choose.
+output_dir: ${paths.output_dir}
+# Overwrite an existing, non-empty output directory.
+overwrite: false
+seed: 0
+
+hydra:
+  job:
+    chdir: false
+  output_subdir: null

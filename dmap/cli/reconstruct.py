@@ -1,0 +1,103 @@
+"""``dmap-reconstruct``: reconstruct garment, pattern and body from one input.
+
+Usage::
+
+    dmap-reconstruct                                   # the shipped synthetic example
+    dmap-reconstruct input=photo.png output_dir=out/   # your own input
+    dmap-reconstruct experiment=no_refine              # an ablation overlay
+    dmap-reconstruct -m experiment=full,no_refine      # a sweep (Hydra multirun)
+
+Any Hydra override works. Configuration errors (unknown plugin, wrong type, missing required value)
+are reported on one line with exit code 2 before anything is written; run-time errors on one line
+with exit code 1, leaving no partial output.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from dmap.cli.common import fail, register_resolvers, run_guarded
+
+CONFIG_NAME = "reconstruct"
+
+
+def _is_multirun(argv: Sequence[str]) -> bool:
+    return any(a in ("-m", "--multirun") for a in argv)
+
+
+def run(cfg: Any) -> Path:
+    """Run the reconstruction described by a composed config; returns the output directory."""
+    from omegaconf import OmegaConf
+
+    from dmap.cli.config import component_config, require_values, store_configs
+    from dmap.io import load_input, write_reconstruction
+    from dmap.pipeline import Pipeline, PipelineSettings
+    from dmap.registry import STAGES
+
+    registry = store_configs()
+    require_values(cfg, ["input", "output_dir", *STAGES])
+    configs = {stage: component_config(cfg[stage], registry, stage) for stage in STAGES}
+    settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True))
+    out_dir = Path(str(cfg.output_dir))
+    if out_dir.exists() and any(p for p in out_dir.iterdir() if not p.name.startswith(".")) and not cfg.overwrite:
+        fail(f"output directory {out_dir} is not empty; choose another output_dir or pass overwrite=true", 2)
+    inp = load_input(str(cfg.input))
+    pipeline = Pipeline.from_configs(configs, settings, registry)
+    result = pipeline.run(inp, log=lambda line: print(line, file=sys.stderr))
+    write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False))
+    print(f"wrote {out_dir}")
+    return out_dir
+
+
+def _remove_empty_run_dir() -> None:
+    """After a failure, remove Hydra's run directory if it holds nothing but its log file."""
+    import shutil
+
+    from hydra.core.hydra_config import HydraConfig
+
+    try:
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+    except Exception:
+        return
+    if run_dir.is_dir() and all(p.suffix == ".log" for p in run_dir.iterdir()):
+        shutil.rmtree(run_dir, ignore_errors=True)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console entry point."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    register_resolvers()
+    if not _is_multirun(argv) and not any(a.startswith("--") for a in argv):
+        # Pre-flight: compose with the same overrides so that configuration errors stop us
+        # before Hydra creates its run directory.
+        from dmap.cli.config import compose, require_values
+        from dmap.registry import STAGES
+
+        def preflight() -> None:
+            cfg = compose(CONFIG_NAME, argv)
+            require_values(cfg, ["input", *STAGES])
+
+        run_guarded(preflight)
+
+    import hydra
+
+    from dmap.cli.config import CONFIG_MODULE, store_configs
+
+    run_guarded(store_configs)
+
+    @hydra.main(version_base="1.3", config_path=f"pkg://{CONFIG_MODULE}", config_name=CONFIG_NAME)
+    def _task(cfg: Any) -> None:
+        try:
+            run_guarded(lambda: run(cfg))
+        except BaseException:
+            _remove_empty_run_dir()
+            raise
+
+    sys.argv = [sys.argv[0], *argv]
+    _task()
+
+
+if __name__ == "__main__":
+    main()

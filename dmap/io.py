@@ -1,0 +1,151 @@
+"""Reading inputs and writing reconstructions.
+
+Inputs are either an image file (PNG/JPEG, read with OpenCV) or a synthetic sample (``.npz`` written
+by ``dmap-synth``; its ground truth is attached for the oracle test doubles and for metrics).
+Outputs are written atomically: everything goes to a hidden sibling folder first and is moved into
+place only when all files are complete, so a failed run leaves no partial result.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dmap.errors import InputError
+from dmap.types import ImageInput, Reconstruction
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def examples_dir() -> Path:
+    """Folder of the shipped example inputs (installed with the built-in plugins)."""
+    import dmap_plugins
+
+    return Path(dmap_plugins.__file__).resolve().parent / "assets" / "examples"
+
+
+def load_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an RGB image as ``(3, H, W)`` float32 in [0, 1].
+
+    Raises:
+        InputError: the file is missing or not a readable image.
+    """
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"input image {p} does not exist; give input=<path to a PNG or JPEG>")
+    data = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if data is None or data.size == 0:
+        raise InputError(f"cannot read {p} as an image; give a PNG or JPEG file")
+    if data.ndim == 2:
+        data = np.stack([data] * 3, axis=-1)
+    data = data[..., :3][..., ::-1]  # BGR(A) -> RGB
+    scale = 65535.0 if data.dtype == np.uint16 else 255.0
+    return np.ascontiguousarray((data.astype(np.float32) / scale).transpose(2, 0, 1))
+
+
+def load_input(path: str | os.PathLike) -> ImageInput:
+    """Load an image or a synthetic sample as an :class:`~dmap.types.ImageInput`."""
+    p = Path(path)
+    if p.suffix.lower() == ".npz":
+        if not p.is_file():
+            raise InputError(f"input sample {p} does not exist; give input=<sample .npz or image>")
+        from dmap.synth.dataset import load_sample
+
+        sample = load_sample(p)
+        return sample.to_input()
+    if p.suffix.lower() in IMAGE_SUFFIXES:
+        return ImageInput(image=load_image(p), name=p.stem)
+    raise InputError(
+        f"input {p} is neither an image ({', '.join(IMAGE_SUFFIXES)}) nor a synthetic sample (.npz)"
+    )
+
+
+def _texture_uv(panel_uv: np.ndarray, panel_side: np.ndarray) -> np.ndarray:
+    """Map panel (u, v) in [-1, 1]^2 to texture coordinates: front panel left half, back right half."""
+    t = (panel_uv + 1.0) * 0.5
+    u = t[:, 0] * 0.5 + np.where(panel_side > 0, 0.0, 0.5)
+    return np.stack([u, t[:, 1]], axis=1).astype(np.float32)
+
+
+def write_obj_with_pattern(path: Path, mesh: Any) -> None:
+    """Write a garment mesh as OBJ with its pattern as texture coordinates.
+
+    The vertex texture coordinates place the front panel in the left half of the texture square
+    and the back panel in the right half, so the file opens in any modeller with its pattern.
+    """
+    from dmap._checks import to_numpy
+
+    v = to_numpy(mesh.vertices).astype(np.float64)
+    uv = _texture_uv(to_numpy(mesh.panel_uv), to_numpy(mesh.panel_side))
+    faces = to_numpy(mesh.faces).astype(np.int64)
+    vop = to_numpy(mesh.vertex_of_panel).astype(np.int64)
+    lines = ["# dmap garment: v = welded 3D vertices (m), vt = pattern (front left, back right)"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v]
+    lines += [f"vt {a:.6f} {b:.6f}" for a, b in uv]
+    for f in faces:
+        a, b, c = vop[f] + 1
+        ta, tb, tc = f + 1
+        lines.append(f"f {a}/{ta} {b}/{tb} {c}/{tc}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, config_yaml: str | None = None) -> Path:
+    """Write a reconstruction's files atomically into ``out_dir``.
+
+    Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment_rest.obj`` (G_rest),
+    ``body.ply``, ``maps.npz`` (U~, M~, U^, M, z), ``summary.json`` (category, timings, metrics
+    against ground truth when the input is a synthetic sample) and ``config.yaml``.
+    """
+    import trimesh
+
+    from dmap._checks import to_numpy
+
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        write_obj_with_pattern(tmp / "garment.obj", result.garment.mesh)
+        write_obj_with_pattern(tmp / "garment_rest.obj", result.prior.rest.mesh)
+        body = result.body
+        trimesh.Trimesh(to_numpy(body.vertices), to_numpy(body.faces), process=False).export(tmp / "body.ply")
+        obs = result.observations
+        maps = {
+            "partial_uv": to_numpy(obs.partial_uv.positions),
+            "partial_mask": to_numpy(obs.partial_uv.mask),
+            "panel_mask": to_numpy(result.prior.rest.panel_mask),
+            "latent": to_numpy(result.prior.rest.latent),
+        }
+        if result.prior.posed.uv_map is not None:
+            maps["uv_map"] = to_numpy(result.prior.posed.uv_map)
+            maps["uv_mask"] = to_numpy(result.prior.posed.uv_mask)
+        np.savez_compressed(tmp / "maps.npz", **maps)
+        summary: dict[str, Any] = {
+            "input": obs.input.name,
+            "category": obs.segmentation.category,
+            "num_vertices": int(to_numpy(result.garment.mesh.vertices).shape[0]),
+            "timings_s": {k: round(float(v), 4) for k, v in result.timings.items()},
+        }
+        truth = obs.input.ground_truth
+        if truth is not None and hasattr(truth, "evaluate"):
+            summary["metrics"] = truth.evaluate(result)
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if config_yaml is not None:
+            (tmp / "config.yaml").write_text(config_yaml)
+        if out.exists():
+            for item in tmp.iterdir():
+                os.replace(item, out / item.name)
+            tmp.rmdir()
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out

@@ -1,0 +1,153 @@
+"""The reconstruction pipeline: the stages of the paper's Fig. 2, in order.
+
+    image ─ segmenter ─ normal estimator (N_F) ─ body estimator (S, D^b)
+          ─ back-normal model (N_B) ─ mapping model (C, D^g)
+          ─ back-projection (U~, M~) ─ garment prior DISP (z*, M, G_rest, U^, G)
+          ─ body refiner ─ garment refiner ─ result
+
+The pipeline knows only the protocols of :mod:`dmap.interfaces`; the implementations are built
+from the registry by name. No Hydra here: a config is any mapping of stage -> component config.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Mapping
+
+from dmap.errors import InputError
+from dmap.interfaces import STAGE_PROTOCOLS
+from dmap.registry import STAGES, ComponentRegistry, default_registry
+from dmap.types import ImageInput, Observations, PartialUVMap, Reconstruction
+
+
+@dataclass
+class PipelineSettings:
+    """Settings of the core (non-plugin) steps.
+
+    Attributes:
+        uv_resolution: R, the resolution of the UV position maps (front and back panels).
+        use_back_view: assemble U~ from the back mapping too (the paper's default); ``False`` is
+            the front-only ablation.
+    """
+
+    uv_resolution: int = 64
+    use_back_view: bool = True
+
+    def __post_init__(self) -> None:
+        if self.uv_resolution < 8 or self.uv_resolution > 1024:
+            raise InputError(f"pipeline.uv_resolution is {self.uv_resolution}; use a value in [8, 1024]")
+
+
+class Pipeline:
+    """Runs one reconstruction from an :class:`~dmap.types.ImageInput`.
+
+    Args:
+        stages: stage name -> implementation (each satisfying its protocol).
+        settings: core settings.
+    """
+
+    def __init__(self, stages: Mapping[str, Any], settings: PipelineSettings | None = None) -> None:
+        missing = [s for s in STAGES if s not in stages]
+        if missing:
+            raise InputError(f"pipeline is missing stages: {', '.join(missing)}")
+        for stage, impl in stages.items():
+            proto = STAGE_PROTOCOLS.get(stage)
+            if proto is None:
+                raise InputError(f"unknown stage {stage!r}; stages: {', '.join(STAGES)}")
+            if not isinstance(impl, proto):
+                raise InputError(
+                    f"{stage} implementation {type(impl).__name__} does not satisfy {proto.__name__}"
+                )
+        self.stages = dict(stages)
+        self.settings = settings or PipelineSettings()
+
+    @classmethod
+    def from_configs(
+        cls,
+        configs: Mapping[str, Any],
+        settings: PipelineSettings | None = None,
+        registry: ComponentRegistry | None = None,
+    ) -> "Pipeline":
+        """Build each stage from its component config (``config.name`` selects the component)."""
+        registry = registry or default_registry()
+        stages = {stage: registry.create(stage, configs[stage]) for stage in STAGES}
+        return cls(stages, settings)
+
+    def run(self, inp: ImageInput, log: Callable[[str], None] | None = None) -> Reconstruction:
+        """Reconstruct garment and body from one input.
+
+        Args:
+            inp: the image (and camera) to reconstruct.
+            log: optional callback receiving one line per finished stage.
+
+        Returns:
+            The reconstruction with all intermediate estimates and per-stage timings.
+        """
+        timings: dict[str, float] = {}
+
+        def timed(name: str, fn: Callable[[], Any]) -> Any:
+            t0 = time.perf_counter()
+            out = fn()
+            timings[name] = time.perf_counter() - t0
+            if log is not None:
+                log(f"{name}: {timings[name]:.2f} s")
+            return out
+
+        st = self.stages
+        for impl in st.values():  # optional per-input hook (see dmap.interfaces)
+            begin = getattr(impl, "begin", None)
+            if callable(begin):
+                begin(inp)
+        seg = timed("segmenter", lambda: st["segmenter"].segment(inp))
+        category = inp.category or seg.category
+        normals = timed("normal_estimator", lambda: st["normal_estimator"].estimate(inp, seg))
+        body = timed("body_estimator", lambda: st["body_estimator"].estimate(inp, seg))
+        normals = timed("back_normal_model", lambda: st["back_normal_model"].predict(normals, body, category))
+        mapping = timed("mapping_model", lambda: st["mapping_model"].predict(normals, body, category))
+        partial = timed("back_projection", lambda: self.back_project(body.camera or inp.camera, mapping))
+        obs = Observations(inp, seg, normals, body, mapping, partial)
+        prior = timed("garment_prior", lambda: st["garment_prior"].fit(partial, category, body))
+        body_refined = timed("body_refiner", lambda: st["body_refiner"].refine(obs))
+        obs_refined = replace(obs, body=body_refined)
+        garment = timed(
+            "garment_refiner",
+            lambda: st["garment_refiner"].refine(prior.posed, prior.rest, obs_refined, body_refined),
+        )
+        _check_finite_vertices(garment.mesh.vertices)
+        return Reconstruction(obs, prior, garment, body_refined, timings)
+
+    def back_project(self, camera: Any, mapping: Any) -> PartialUVMap:
+        """Assemble U~ and M~ from the mapping output (paper Sec. 4.2)."""
+        from dmap.geometry.backproject import assemble_partial_uv_map
+
+        if camera is None:
+            raise InputError("no camera: the body estimator must provide one for back-projection")
+        import numpy as np
+
+        mask_back = mapping.mask_back if self.settings.use_back_view else np.zeros_like(np.asarray(mapping.mask_back))
+        positions, mask = assemble_partial_uv_map(
+            camera,
+            mapping.coords_front,
+            mapping.depth_front,
+            mapping.mask_front,
+            mapping.coords_back,
+            mapping.depth_back,
+            mask_back,
+            self.settings.uv_resolution,
+        )
+        return PartialUVMap(positions, mask)
+
+
+def _check_finite_vertices(vertices: Any) -> None:
+    from dmap._checks import to_numpy
+
+    arr = to_numpy(vertices)
+    if arr.size == 0 or not math.isfinite(float(arr.sum())):
+        from dmap.errors import NumericalError
+
+        raise NumericalError(
+            "the reconstructed garment has NaN or infinite vertices; lower the refiner's learning rate "
+            "or disable refinement (experiment=no_refine)"
+        )

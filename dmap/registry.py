@@ -1,0 +1,262 @@
+"""The component registry and the plugin manager.
+
+The core owns a table ``(stage, name) -> Component``. Plugins fill it through the
+``dmap_register_components`` hook; both dmap's built-in plugins and third-party packages are found
+through the ``dmap`` entry-point group. A third-party entry point that fails to load produces a
+warning naming its distribution, never an exception. Set ``DMAP_DISABLE_PLUGIN_AUTOLOAD=1`` to
+load only the entry points of the ``dmap`` distribution itself (for tests, or to debug a broken
+install).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any, Callable, Iterable, Iterator
+
+import pluggy
+
+from dmap import hookspecs
+from dmap.errors import ConfigError, UnknownComponentError
+from dmap.interfaces import STAGE_PROTOCOLS
+
+ENTRY_POINT_GROUP = "dmap"
+AUTOLOAD_ENV = "DMAP_DISABLE_PLUGIN_AUTOLOAD"
+DIST_NAME = "dmap"
+STAGES: tuple[str, ...] = tuple(STAGE_PROTOCOLS)
+
+BUILTIN_PLUGINS: tuple[str, ...] = (
+    "dmap_plugins.oracle",
+    "dmap_plugins.core",
+)
+"""Built-in plugin modules. They are registered through the entry-point group; this tuple is the
+fallback for a source tree that is not installed."""
+
+
+@dataclass(frozen=True)
+class Component:
+    """One registered implementation of a stage.
+
+    Attributes:
+        stage: stage name (a key of :data:`dmap.interfaces.STAGE_PROTOCOLS`).
+        name: the name selected in configs (``normal_estimator=onnx``).
+        factory: ``factory(config) -> implementation``.
+        config_class: a dataclass whose fields are the component's settings.
+        package: distribution (or module) that registered it.
+        description: one line for ``dmap-plugins``.
+    """
+
+    stage: str
+    name: str
+    factory: Callable[[Any], Any]
+    config_class: type
+    package: str
+    description: str = ""
+
+    def config_fields(self) -> list[tuple[str, str, Any]]:
+        """``(field, type, default)`` of the config dataclass (``'???'`` for required)."""
+        out = []
+        for f in dataclasses.fields(self.config_class):
+            if f.default is not dataclasses.MISSING:
+                default = f.default
+            elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+                default = f.default_factory()  # type: ignore[misc]
+            else:
+                default = "???"
+            type_name = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+            out.append((f.name, type_name, default))
+        return out
+
+
+class ComponentRegistry:
+    """Name-to-factory table, keyed by ``(stage, name)``.
+
+    Plugins receive an instance in ``dmap_register_components`` and call :meth:`add`.
+    """
+
+    def __init__(self) -> None:
+        self._components: dict[tuple[str, str], Component] = {}
+        self._current_package = "unknown"
+
+    def add(
+        self,
+        stage: str,
+        name: str,
+        factory: Callable[[Any], Any],
+        config_class: type,
+        description: str = "",
+    ) -> None:
+        """Register a component.
+
+        Args:
+            stage: one of :data:`STAGES`.
+            name: the selectable name; letters, digits, ``_`` and ``-``.
+            factory: called with an instance of ``config_class`` (or a DictConfig of it).
+            config_class: a dataclass; it must have a ``name: str`` field, which holds the
+                component name once stored in Hydra's ConfigStore.
+            description: one line for listings.
+
+        Raises:
+            ConfigError: unknown stage, bad name, duplicate, or a config class that is not a
+                dataclass.
+        """
+        if stage not in STAGE_PROTOCOLS:
+            raise ConfigError(f"cannot register {name!r}: unknown stage {stage!r}; stages: {', '.join(STAGES)}")
+        if not name or not all(c.isalnum() or c in "_-" for c in name):
+            raise ConfigError(f"cannot register {stage} {name!r}: names use letters, digits, '_' and '-'")
+        if not dataclasses.is_dataclass(config_class):
+            raise ConfigError(f"cannot register {stage} {name!r}: config_class must be a dataclass")
+        if "name" not in {f.name for f in dataclasses.fields(config_class)}:
+            raise ConfigError(f"cannot register {stage} {name!r}: its config dataclass needs a 'name: str' field")
+        key = (stage, name)
+        if key in self._components:
+            other = self._components[key].package
+            raise ConfigError(
+                f"duplicate {stage} {name!r}: registered by {other} and again by {self._current_package}; "
+                "rename one of them"
+            )
+        self._components[key] = Component(stage, name, factory, config_class, self._current_package, description)
+
+    def get(self, stage: str, name: str) -> Component:
+        """Look up a component; unknown names fail with the list of known ones."""
+        if stage not in STAGE_PROTOCOLS:
+            raise UnknownComponentError(f"unknown stage {stage!r}; stages: {', '.join(STAGES)}")
+        try:
+            return self._components[(stage, name)]
+        except KeyError:
+            known = ", ".join(self.names(stage)) or "(none)"
+            raise UnknownComponentError(
+                f"unknown {stage} {name!r}; registered names: {known} (run dmap-plugins to see them all)"
+            ) from None
+
+    def names(self, stage: str) -> list[str]:
+        """Registered names of ``stage``, sorted."""
+        return sorted(n for (s, n) in self._components if s == stage)
+
+    def __iter__(self) -> Iterator[Component]:
+        return iter(sorted(self._components.values(), key=lambda c: (STAGES.index(c.stage), c.name)))
+
+    def __len__(self) -> int:
+        return len(self._components)
+
+    def create(self, stage: str, config: Any) -> Any:
+        """Build the implementation selected by ``config.name`` for ``stage``."""
+        name = config["name"] if isinstance(config, dict) else getattr(config, "name")
+        component = self.get(stage, name)
+        return component.factory(config)
+
+
+def _entry_points() -> Iterable[metadata.EntryPoint]:
+    return metadata.entry_points(group=ENTRY_POINT_GROUP)
+
+
+def _dist_name(ep: metadata.EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    return dist.metadata["Name"] if dist is not None else ep.value.split(":")[0]
+
+
+def build_plugin_manager(
+    autoload: bool | None = None,
+    extra_plugins: Iterable[Any] = (),
+) -> tuple[pluggy.PluginManager, dict[str, str]]:
+    """Create the pluggy manager and load plugins.
+
+    Args:
+        autoload: load third-party entry points; default: unless ``DMAP_DISABLE_PLUGIN_AUTOLOAD``
+            is set to a non-empty value other than ``0``.
+        extra_plugins: plugin modules/objects to register as well (tests use this).
+
+    Returns:
+        The plugin manager and a map from plugin name to the package that provides it.
+    """
+    import importlib
+
+    if autoload is None:
+        autoload = os.environ.get(AUTOLOAD_ENV, "") in ("", "0")
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    packages: dict[str, str] = {}
+    builtin_found = False
+    for ep in _entry_points():
+        dist = _dist_name(ep)
+        is_builtin = dist == DIST_NAME
+        if not (autoload or is_builtin):
+            continue
+        try:
+            plugin = ep.load()
+        except Exception as exc:  # a broken third-party plugin must not kill the command
+            warnings.warn(
+                f"dmap plugin {ep.name!r} from package {dist!r} failed to load and was skipped: "
+                f"{type(exc).__name__}: {exc}",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            continue
+        if pm.is_registered(plugin):
+            continue
+        pm.register(plugin, name=f"{dist}:{ep.name}")
+        packages[f"{dist}:{ep.name}"] = dist
+        builtin_found |= is_builtin
+    if not builtin_found:  # running from a source tree that is not installed
+        for module_name in BUILTIN_PLUGINS:
+            module = importlib.import_module(module_name)
+            if not pm.is_registered(module):
+                pm.register(module, name=f"{DIST_NAME}:{module_name}")
+                packages[f"{DIST_NAME}:{module_name}"] = DIST_NAME
+    for i, plugin in enumerate(extra_plugins):
+        if not pm.is_registered(plugin):
+            name = getattr(plugin, "__name__", f"extra{i}")
+            pm.register(plugin, name=f"extra:{name}")
+            packages[f"extra:{name}"] = name
+    pm.check_pending()
+    return pm, packages
+
+
+def build_registry(autoload: bool | None = None, extra_plugins: Iterable[Any] = ()) -> ComponentRegistry:
+    """Build a registry filled by every loaded plugin (see :func:`build_plugin_manager`)."""
+    pm, packages = build_plugin_manager(autoload, extra_plugins)
+    registry = ComponentRegistry()
+    for plugin_name, plugin in pm.list_name_plugin():
+        impl = getattr(plugin, "dmap_register_components", None)
+        if impl is None:
+            continue
+        registry._current_package = packages.get(plugin_name, plugin_name)
+        try:
+            impl(registry=registry)
+        except Exception as exc:
+            if packages.get(plugin_name) == DIST_NAME or plugin_name.startswith("extra:"):
+                raise
+            warnings.warn(
+                f"dmap plugin {plugin_name!r} failed while registering components and was skipped: "
+                f"{type(exc).__name__}: {exc}",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    registry._current_package = "unknown"
+    registry.plugin_manager = pm  # type: ignore[attr-defined]
+    return registry
+
+
+_DEFAULT: ComponentRegistry | None = None
+
+
+def default_registry() -> ComponentRegistry:
+    """The process-wide registry (built on first use)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = build_registry()
+    return _DEFAULT
+
+
+def resolve_asset(uri: str, registry: ComponentRegistry | None = None) -> str:
+    """Resolve an asset URI through the ``dmap_resolve_asset`` hook; plain paths pass through."""
+    if "://" not in uri:
+        return uri
+    pm = getattr(registry or default_registry(), "plugin_manager")
+    path = pm.hook.dmap_resolve_asset(uri=uri)
+    if path is None:
+        raise ConfigError(f"no plugin provides the asset {uri!r}; give a file path instead")
+    return str(path)

@@ -1,0 +1,197 @@
+"""Oracle test doubles: every estimator stage answered from a synthetic sample's ground truth.
+
+These are *test doubles*, not estimators. They let the rest of the chain run end to end on
+synthetic samples (and give the upper bound of the learned pipeline: "ground-truth mapping").
+Each can perturb its answer with Gaussian noise to mimic an imperfect estimator. They fail with a
+clear message on inputs without ground truth (a photo).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dmap.errors import InputError
+from dmap.hookspecs import hookimpl
+
+
+@dataclass
+class OracleConfig:
+    """Ground-truth answers of a synthetic sample.
+
+    Attributes:
+        noise_std: standard deviation of Gaussian noise added to the answer (unit: that of the
+            output; normals are renormalised). 0 gives the exact ground truth.
+        seed: seed of the noise.
+    """
+
+    name: str = "oracle"
+    noise_std: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class OraclePriorConfig:
+    """Ground-truth rest and posed garment (the prior's upper bound).
+
+    Attributes:
+        uv_resolution: resolution R of the UV maps it reports.
+    """
+
+    name: str = "oracle"
+    uv_resolution: int = 64
+
+
+def _truth(obj, stage: str):
+    truth = getattr(obj, "ground_truth", None)
+    if truth is None:
+        raise InputError(
+            f"the oracle {stage} needs a synthetic sample with ground truth; "
+            f"for a photo select a real estimator ({stage}=<name>, see dmap-plugins)"
+        )
+    return truth
+
+
+class _OracleBase:
+    """Reads the ground truth of the current input (the pipeline calls ``begin`` per input)."""
+
+    stage = "stage"
+    _input = None
+
+    def begin(self, inp) -> None:
+        self._input = inp
+
+    @property
+    def truth(self):
+        if self._input is None:
+            raise InputError(f"the oracle {self.stage} was used outside a pipeline run (call begin(input) first)")
+        return _truth(self._input, self.stage)
+
+
+class _Noisy(_OracleBase):
+    def __init__(self, cfg: OracleConfig):
+        self.noise_std = float(cfg.noise_std)
+        self.rng = np.random.default_rng(cfg.seed)
+
+    def noisy(self, a: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        if self.noise_std <= 0:
+            return a.copy()
+        out = a + self.rng.normal(0.0, self.noise_std, a.shape).astype(a.dtype)
+        if mask is not None:
+            out = out * mask
+        return out
+
+    def noisy_normals(self, n: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        if self.noise_std <= 0:
+            return n.copy()
+        out = self.noisy(n)
+        out /= np.maximum(np.linalg.norm(out, axis=0, keepdims=True), 1e-8)
+        return (out * mask).astype(np.float32)
+
+
+class OracleSegmenter(_Noisy):
+    stage = "segmenter"
+
+    def segment(self, inp):
+        from dmap.types import Segmentation
+
+        t = _truth(inp, "segmenter")
+        return Segmentation(t.renders["garment_mask_front"].copy(), t.category)
+
+
+class OracleNormalEstimator(_Noisy):
+    stage = "normal_estimator"
+
+    def estimate(self, inp, segmentation):
+        from dmap.types import NormalMaps
+
+        t = _truth(inp, "normal_estimator")
+        m = t.renders["garment_mask_front"]
+        return NormalMaps(self.noisy_normals(t.renders["normals_front"], m), m.copy())
+
+
+class OracleBodyEstimator(_Noisy):
+    stage = "body_estimator"
+
+    def estimate(self, inp, segmentation):
+        from dmap.types import BodyEstimate
+
+        t = _truth(inp, "body_estimator")
+        r = t.renders
+        mask_f = r["body_parts_front"] > 0
+        mask_b = r["body_parts_back"] > 0
+        return BodyEstimate(
+            model="anny",
+            params={k: np.asarray(v) for k, v in t.body_params.items()},
+            vertices=t.body_vertices.copy(),
+            faces=t.body_faces.copy(),
+            part_ids=t.body_part_ids.copy(),
+            part_seg_front=r["body_parts_front"].copy(),
+            part_seg_back=r["body_parts_back"].copy(),
+            depth_front=self.noisy(r["body_depth_front"], mask_f),
+            depth_back=self.noisy(r["body_depth_back"], mask_b),
+            keypoints2d=r.get("keypoints2d"),
+            camera=t.camera,
+        )
+
+
+class OracleBackNormalModel(_Noisy):
+    stage = "back_normal_model"
+
+    def predict(self, normals, body, category):
+        from dataclasses import replace
+
+        t = self.truth
+        m = t.renders["garment_mask_back"]
+        return replace(normals, back=self.noisy_normals(t.renders["normals_back"], m), back_mask=m.copy())
+
+
+class OracleMappingModel(_Noisy):
+    stage = "mapping_model"
+
+    def predict(self, normals, body, category):
+        from dmap.types import MappingOutput
+
+        r = self.truth.renders
+        mf, mb = r["garment_mask_front"], r["garment_mask_back"]
+        return MappingOutput(
+            coords_front=r["coords_front"].copy(),
+            coords_back=r["coords_back"].copy(),
+            depth_front=self.noisy(r["garment_depth_front"], mf),
+            depth_back=self.noisy(r["garment_depth_back"], mb),
+            mask_front=mf.copy(),
+            mask_back=mb.copy(),
+        )
+
+
+class OracleGarmentPrior(_OracleBase):
+    stage = "garment_prior"
+
+    def __init__(self, cfg: OraclePriorConfig):
+        self.resolution = int(cfg.uv_resolution)
+
+    def fit(self, partial, category, body):
+        from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
+
+        t = self.truth
+        g = t.garment
+        rest_mesh = GarmentMeshData(g.category, t.rest_vertices.copy(), g.panel_uv, g.panel_side.astype(np.int64),
+                                    g.faces, g.vertex_of_panel)
+        posed_mesh = GarmentMeshData(g.category, t.posed_vertices.copy(), g.panel_uv,
+                                     g.panel_side.astype(np.int64), g.faces, g.vertex_of_panel)
+        uv_map, uv_mask = t.uv_map(self.resolution)
+        rest = RestGarment(np.zeros(1, np.float32), uv_mask.copy(), rest_mesh)
+        return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
+
+
+@hookimpl
+def dmap_register_components(registry):
+    add = registry.add
+    add("segmenter", "oracle", OracleSegmenter, OracleConfig, "test double: ground-truth garment mask")
+    add("normal_estimator", "oracle", OracleNormalEstimator, OracleConfig, "test double: ground-truth N_F")
+    add("body_estimator", "oracle", OracleBodyEstimator, OracleConfig, "test double: ground-truth body and renders")
+    add("back_normal_model", "oracle", OracleBackNormalModel, OracleConfig, "test double: ground-truth N_B")
+    add("mapping_model", "oracle", OracleMappingModel, OracleConfig, "test double: ground-truth C and D^g")
+    add("garment_prior", "oracle", OracleGarmentPrior, OraclePriorConfig,
+        "test double: ground-truth rest and posed garment")

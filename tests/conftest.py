@@ -1,0 +1,35 @@
+"""Shared fixtures. Tests never depend on the working directory or on a user's plugins."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Keep caches of the body model and warp kernels inside the repository's ignored cache folder so
+# that CI and developers share the compact, rebuilt-once files.
+os.environ.setdefault("ANNY_CACHE_DIR", str(REPO / ".cache" / "anny"))
+os.environ.setdefault("WARP_CACHE_PATH", str(REPO / ".cache" / "warp"))
+
+
+@pytest.fixture
+def repo() -> Path:
+    return REPO
+
+
+@pytest.fixture
+def cli_env(tmp_path) -> dict:
+    """Environment for console-script subprocesses: no third-party autoload unless a test asks."""
+    env = dict(os.environ)
+    env["DMAP_DISABLE_PLUGIN_AUTOLOAD"] = "1"
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
+
+
+def script(name: str) -> str:
+    """Path of a console script installed beside the running interpreter."""
+    return str(Path(sys.executable).parent / name)

@@ -1,0 +1,100 @@
+"""Console scripts: listings, bad overrides, a third-party plugin selected from the command line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import script
+
+
+def run(args, env, cwd=None, timeout=120):
+    return subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def test_plugins_lists_every_stage(cli_env):
+    out = run([script("dmap-plugins")], cli_env)
+    assert out.returncode == 0, out.stderr
+    for stage in ("segmenter", "normal_estimator", "body_estimator", "back_normal_model", "mapping_model",
+                  "garment_prior", "body_refiner", "garment_refiner"):
+        assert f"{stage}:" in out.stdout
+    assert "oracle  [dmap]" in out.stdout and "noise_std: float = 0.0" in out.stdout
+
+
+def test_plugins_imports_no_heavy_backend(cli_env):
+    code = ("import sys, runpy; sys.argv=['dmap-plugins']; "
+            "from dmap.cli.plugins import main; main(); "
+            "heavy=[m for m in ('torch','onnxruntime','hydra','warp','newton') if m in sys.modules]; "
+            "assert not heavy, heavy")
+    out = run([sys.executable, "-c", code], cli_env)
+    assert out.returncode == 0, out.stderr
+
+
+def test_plugins_unknown_stage_one_line(cli_env):
+    out = run([script("dmap-plugins"), "--stage", "painter"], cli_env)
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "unknown stage 'painter'" in out.stderr
+
+
+@pytest.mark.parametrize("override,needle,code", [
+    ("segmenter=nope", "unknown segmenter 'nope'; registered names: oracle", 2),
+    ("garment_prior.uv_resolution=abc", "wrong type for garment_prior.uv_resolution", 2),
+    ("experiment=nope", "Could not find 'experiment/nope'", 2),
+    ("input=???", "missing required value input", 2),
+])
+def test_bad_override_exits_nonzero_one_line_no_output(tmp_path, cli_env, override, needle, code):
+    out_dir = tmp_path / "out"
+    out = run([script("dmap-reconstruct"), override, f"output_dir={out_dir}", f"hydra.run.dir={tmp_path / 'run'}"],
+              cli_env, cwd=tmp_path)
+    assert out.returncode == code, (out.stdout, out.stderr)
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dmap: error:") and needle in lines[0], out.stderr
+    assert list(tmp_path.iterdir()) == [], "a failed run must write nothing"
+
+
+def test_unreadable_image_one_line_no_output(tmp_path, cli_env):
+    bad = tmp_path / "in" / "photo.png"
+    bad.parent.mkdir()
+    bad.write_bytes(b"not a png")
+    out_dir = tmp_path / "out"
+    out = run([script("dmap-reconstruct"), f"input={bad}", f"output_dir={out_dir}",
+               f"hydra.run.dir={tmp_path / 'run'}"], cli_env, cwd=tmp_path)
+    assert out.returncode == 1, out.stderr
+    assert out.stderr.strip().splitlines() == [f"dmap: error: cannot read {bad} as an image; give a PNG or JPEG file"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in"]
+
+
+@pytest.fixture(scope="module")
+def example_plugin_site(tmp_path_factory, repo_root=None):
+    """Install the example plugin distribution into a private folder (not into the venv)."""
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    site = tmp_path_factory.mktemp("site")
+    out = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(site),
+         str(repo / "examples" / "dmap-example-plugin")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    return site
+
+
+def test_third_party_plugin_listed_and_selectable(example_plugin_site, cli_env, tmp_path):
+    env = dict(cli_env)
+    env.pop("DMAP_DISABLE_PLUGIN_AUTOLOAD")
+    env["PYTHONPATH"] = str(example_plugin_site)
+    listing = run([script("dmap-plugins"), "--stage", "segmenter"], env)
+    assert "color_key  [dmap-example-plugin]" in listing.stdout, listing.stdout + listing.stderr
+    assert "threshold: float = 0.15" in listing.stdout
+    cfg = run([script("dmap-reconstruct"), "segmenter=color_key", "segmenter.threshold=0.3", "--cfg", "job"],
+              env, cwd=tmp_path)
+    assert cfg.returncode == 0, cfg.stderr
+    assert "name: color_key" in cfg.stdout and "threshold: 0.3" in cfg.stdout
+    # with autoload disabled the third-party name is unknown, and says so
+    env["DMAP_DISABLE_PLUGIN_AUTOLOAD"] = "1"
+    off = run([script("dmap-reconstruct"), "segmenter=color_key"], env, cwd=tmp_path)
+    assert off.returncode == 2 and "unknown segmenter 'color_key'" in off.stderr
