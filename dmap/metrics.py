@@ -1,0 +1,208 @@
+"""Evaluation metrics of the paper's experiments (Sec. 5.1): CD, IoU and NC.
+
+Conventions, fixed here for every number the project reports:
+
+* **Chamfer distance (CD)**, :func:`chamfer_distance_cm`: each mesh is sampled with ``num_samples``
+  points uniformly by area, using its own ``numpy.random.default_rng(seed)`` (so a mesh compared with
+  itself gives exactly 0, and results are reproducible). Point clouds are used as given. The CD is
+  the *symmetric mean of Euclidean (L2, not squared) nearest-neighbour distances*,
+  ``0.5 * (mean_a min_b |a - b| + mean_b min_a |a - b|)``, reported in **centimetres** (inputs are
+  metres). ``squared=True`` gives ``0.5 * (mean d^2 + mean d^2)`` in cm^2 instead.
+  Sampling sets a floor for two *different* meshes of the same surface: with ``N`` samples on area
+  ``A`` the nearest sample is on average about ``0.5 * sqrt(A / N)`` away.
+* **IoU**, :func:`mask_iou`: ``|pred & gt| / |pred | gt|`` of two boolean masks; 1.0 when both are
+  empty.
+* **Normal consistency (NC)**, :func:`normal_consistency`: the same area sampling (with face normals);
+  for every sample of one mesh, the cosine between its normal and the normal of the nearest sample
+  of the other mesh; symmetric mean ``0.5 * (mean_a + mean_b)``. By default the absolute cosine
+  ``|cos|`` (as in Occupancy Networks, insensitive to face orientation; in [0, 1]); ``signed=True``
+  keeps the sign (in [-1, 1]; a surface against its flipped copy gives -1).
+
+Inputs may be numpy arrays or torch tensors (detached, moved to the CPU); results are python floats.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+__all__ = ["sample_surface", "chamfer_distance_cm", "mask_iou", "normal_consistency"]
+
+
+def _np(array: Any, name: str) -> np.ndarray:
+    if isinstance(array, torch.Tensor):
+        array = array.detach().cpu().numpy()
+    try:
+        return np.asarray(array)
+    except Exception as exc:  # pragma: no cover - ragged input
+        raise ValueError(f"{name} cannot be converted to an array: {exc}") from exc
+
+
+def _check_vertices(v: np.ndarray, name: str) -> np.ndarray:
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got {v.shape}")
+    if v.shape[0] == 0:
+        raise ValueError(f"{name} is empty")
+    if not np.issubdtype(v.dtype, np.number):
+        raise ValueError(f"{name} must be numeric, got dtype {v.dtype}")
+    v = v.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return v
+
+
+def _as_mesh(mesh: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+        v, f = mesh.vertices, mesh.faces
+    elif isinstance(mesh, (tuple, list)) and len(mesh) == 2:
+        v, f = mesh
+    else:
+        raise ValueError(f"{name} must be a mesh: a (vertices, faces) pair or an object with .vertices/.faces")
+    v = _check_vertices(_np(v, name), f"{name} vertices")
+    f = _np(f, name)
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+        raise ValueError(f"{name} faces must have shape (F, 3) with F > 0, got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"{name} faces must be integer indices, got dtype {f.dtype}")
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise ValueError(f"{name} faces index outside [0, {v.shape[0]})")
+    return v, f.astype(np.int64, copy=False)
+
+
+def _is_mesh(obj: Any) -> bool:
+    if hasattr(obj, "vertices") and hasattr(obj, "faces"):
+        return True
+    if isinstance(obj, (tuple, list)) and len(obj) == 2:
+        return all(np.ndim(_np(part, "input")) == 2 for part in obj)
+    return False
+
+
+def sample_surface(vertices, faces, num_samples: int = 10_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Sample points uniformly by area on a triangle mesh.
+
+    Args:
+        vertices: ``(V, 3)`` positions.
+        faces: ``(F, 3)`` faces.
+        num_samples: ``N > 0``.
+        seed: seed of the ``numpy.random.default_rng`` used (only for this call).
+
+    Returns:
+        ``(points (N, 3), normals (N, 3))``: float64 samples and the unit normal of the face each lies on.
+    """
+    v, f = _as_mesh((vertices, faces), "mesh")
+    if int(num_samples) <= 0:
+        raise ValueError(f"num_samples must be positive, got {num_samples}")
+    tri = v[f]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    double_area = np.linalg.norm(cross, axis=1)
+    total = double_area.sum()
+    if not total > 0:
+        raise ValueError("mesh has zero surface area")
+    rng = np.random.default_rng(seed)
+    face = rng.choice(len(f), size=int(num_samples), p=double_area / total)
+    r1, r2 = rng.random((2, int(num_samples)))
+    s = np.sqrt(r1)
+    a, b, c = tri[face, 0], tri[face, 1], tri[face, 2]
+    points = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
+    normals = cross[face] / np.maximum(double_area[face], 1e-300)[:, None]
+    return points, normals
+
+
+def _points(obj: Any, name: str, num_samples: int, seed: int) -> np.ndarray:
+    if _is_mesh(obj):
+        v, f = _as_mesh(obj, name)
+        return sample_surface(v, f, num_samples, seed)[0]
+    return _check_vertices(_np(obj, name), name)
+
+
+def chamfer_distance_cm(a, b, num_samples: int = 10_000, seed: int = 0, squared: bool = False) -> float:
+    """Symmetric Chamfer distance in centimetres (see the module docstring for the convention).
+
+    Args:
+        a: a mesh — ``(vertices (V, 3), faces (F, 3))`` or an object with ``.vertices``/``.faces``
+            — or a point cloud ``(N, 3)``, in metres.
+        b: the same for the other shape.
+        num_samples: samples per mesh (ignored for point clouds, which are used whole).
+        seed: sampling seed (each mesh gets its own generator seeded with it).
+        squared: return the mean of squared distances in cm^2 instead of the L2 mean in cm.
+
+    Returns:
+        ``0.5 * (mean_a d(a, B) + mean_b d(b, A))`` in cm (or cm^2 with ``squared=True``).
+
+    Raises:
+        ValueError: on empty inputs, wrong shapes or NaN/inf.
+    """
+    pa = _points(a, "a", num_samples, seed) * 100.0
+    pb = _points(b, "b", num_samples, seed) * 100.0
+    d_ab, _ = cKDTree(pb).query(pa, k=1)
+    d_ba, _ = cKDTree(pa).query(pb, k=1)
+    if squared:
+        return float(0.5 * (np.mean(d_ab**2) + np.mean(d_ba**2)))
+    return float(0.5 * (np.mean(d_ab) + np.mean(d_ba)))
+
+
+def _mask(mask: Any, name: str) -> np.ndarray:
+    m = _np(mask, name)
+    if m.ndim == 3 and m.shape[0] == 1:
+        m = m[0]
+    if m.ndim != 2:
+        raise ValueError(f"{name} must have shape (H, W) or (1, H, W), got {m.shape}")
+    if m.size == 0:
+        raise ValueError(f"{name} is empty")
+    if m.dtype == bool:
+        return m
+    if not np.issubdtype(m.dtype, np.number):
+        raise ValueError(f"{name} must be boolean or numeric, got dtype {m.dtype}")
+    if np.issubdtype(m.dtype, np.floating) and not np.all(np.isfinite(m)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return m > 0.5
+
+
+def mask_iou(pred, gt) -> float:
+    """Intersection over union of two masks.
+
+    Args:
+        pred: ``(H, W)`` (or ``(1, H, W)``) predicted mask; bool, or numeric thresholded at 0.5.
+        gt: ground-truth mask of the same shape.
+
+    Returns:
+        ``|pred & gt| / |pred | gt|``, and 1.0 when both masks are empty.
+    """
+    p = _mask(pred, "pred")
+    g = _mask(gt, "gt")
+    if p.shape != g.shape:
+        raise ValueError(f"pred and gt shapes differ: {p.shape} vs {g.shape}")
+    union = np.logical_or(p, g).sum()
+    if union == 0:
+        return 1.0
+    return float(np.logical_and(p, g).sum() / union)
+
+
+def normal_consistency(mesh_a, mesh_b, num_samples: int = 10_000, seed: int = 0, signed: bool = False) -> float:
+    """Symmetric normal consistency between two meshes (see the module docstring).
+
+    Args:
+        mesh_a: ``(vertices (V, 3), faces (F, 3))`` or an object with ``.vertices``/``.faces``.
+        mesh_b: the other mesh.
+        num_samples: samples per mesh.
+        seed: sampling seed (each mesh gets its own generator seeded with it).
+        signed: keep the sign of the cosine (orientation-aware) instead of ``|cos|``.
+
+    Returns:
+        ``0.5 * (mean_a cos(n_a, n_nearest_b) + mean_b cos(n_b, n_nearest_a))``, ``|cos|`` unless
+        ``signed``.
+    """
+    va, fa = _as_mesh(mesh_a, "mesh_a")
+    vb, fb = _as_mesh(mesh_b, "mesh_b")
+    pa, na = sample_surface(va, fa, num_samples, seed)
+    pb, nb = sample_surface(vb, fb, num_samples, seed)
+    _, ia = cKDTree(pb).query(pa, k=1)
+    _, ib = cKDTree(pa).query(pb, k=1)
+    cos_a = np.sum(na * nb[ia], axis=1)
+    cos_b = np.sum(nb * na[ib], axis=1)
+    if not signed:
+        cos_a, cos_b = np.abs(cos_a), np.abs(cos_b)
+    return float(0.5 * (cos_a.mean() + cos_b.mean()))

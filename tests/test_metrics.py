@@ -1,0 +1,113 @@
+"""Tests for dmap.metrics on analytic shapes with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dmap.metrics import chamfer_distance_cm, mask_iou, normal_consistency, sample_surface
+
+
+def unit_square(n: int = 4, z: float = 0.0):
+    """The unit square [0, 1]^2 at height z as an n x n grid, faces CCW seen from +z."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    verts = np.stack([u.ravel(), v.ravel(), np.full(n * n, z)], axis=1)
+    faces = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a, b, c, d = j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i
+            faces += [(a, b, c), (a, c, d)]
+    return verts, np.asarray(faces)
+
+
+# ---------------------------------------------------------------- sampling
+def test_sample_surface_is_on_surface_and_uniform():
+    v, f = unit_square()
+    p, n = sample_surface(v, f, 20_000, seed=3)
+    assert p.shape == (20_000, 3) and np.allclose(p[:, 2], 0) and np.allclose(n, [0, 0, 1])
+    assert p[:, :2].min() >= 0 and p[:, :2].max() <= 1
+    assert abs(np.mean(p[:, 0] < 0.5) - 0.5) < 0.02  # uniform by area
+    p2, _ = sample_surface(v, f, 20_000, seed=3)
+    assert np.array_equal(p, p2)
+
+
+# ---------------------------------------------------------------- chamfer
+def test_chamfer_concentric_spheres():
+    inner = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    outer = trimesh.creation.uv_sphere(radius=0.35, count=[64, 64])  # different tessellation
+    cd = chamfer_distance_cm(inner, outer)
+    assert cd == pytest.approx(5.0, abs=0.15)
+    assert chamfer_distance_cm(outer, inner) == pytest.approx(cd)
+    assert chamfer_distance_cm(inner, outer, squared=True) == pytest.approx(25.0, rel=0.06)
+
+
+def test_chamfer_self_and_resampled():
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    assert chamfer_distance_cm(mesh, mesh) == 0.0
+    # the same sphere tessellated differently: only the sampling floor 0.5 * sqrt(A / N) ~ 0.53 cm
+    other = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    assert chamfer_distance_cm(mesh, other) < 0.7
+
+
+def test_chamfer_translated_squares_and_inputs():
+    v, f = unit_square()
+    t = 0.03
+    assert chamfer_distance_cm((v, f), (v + [0, 0, t], f)) == pytest.approx(3.0, abs=1e-9)
+    # torch inputs and point clouds
+    vt, ft = torch.tensor(v, dtype=torch.float32), torch.tensor(f)
+    assert chamfer_distance_cm((vt, ft), (vt + torch.tensor([0, 0, t]), ft)) == pytest.approx(3.0, abs=1e-4)
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    assert chamfer_distance_cm(pts, pts + [0, 0.02, 0]) == pytest.approx(2.0)
+    assert chamfer_distance_cm(pts, pts + [0, 0.02, 0], squared=True) == pytest.approx(4.0)
+
+
+def test_chamfer_errors():
+    v, f = unit_square()
+    with pytest.raises(ValueError, match="empty"):
+        chamfer_distance_cm(np.zeros((0, 3)), v)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        chamfer_distance_cm(np.zeros((5, 2)), v)
+    bad = v.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        chamfer_distance_cm((bad, f), (v, f))
+    with pytest.raises(ValueError, match="index"):
+        chamfer_distance_cm((v, f + 100), (v, f))
+
+
+# ---------------------------------------------------------------- IoU
+def test_mask_iou_rectangles():
+    a = np.zeros((10, 10), bool)
+    b = np.zeros((10, 10), bool)
+    a[0:4, 0:5] = True  # 20 px
+    b[2:6, 0:5] = True  # 20 px, overlap rows 2-3 -> 10 px
+    assert mask_iou(a, b) == pytest.approx(10 / 30)
+    assert mask_iou(torch.from_numpy(a)[None], torch.from_numpy(a)[None]) == 1.0
+    assert mask_iou(a, ~a) == 0.0
+    assert mask_iou(np.zeros((3, 3), bool), np.zeros((3, 3), bool)) == 1.0
+    assert mask_iou(a.astype(np.float32), b) == pytest.approx(10 / 30)
+
+
+def test_mask_iou_errors():
+    with pytest.raises(ValueError, match="differ"):
+        mask_iou(np.zeros((4, 4), bool), np.zeros((4, 5), bool))
+    with pytest.raises(ValueError, match="empty"):
+        mask_iou(np.zeros((0, 4), bool), np.zeros((0, 4), bool))
+    with pytest.raises(ValueError, match="NaN"):
+        mask_iou(np.full((2, 2), np.nan), np.zeros((2, 2)))
+
+
+# ---------------------------------------------------------------- normal consistency
+def test_normal_consistency_sphere_and_flipped_plane():
+    s = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    assert normal_consistency(s, s) == pytest.approx(1.0)
+    s4 = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    assert normal_consistency(s, s4) > 0.99
+    v, f = unit_square()
+    flipped = f[:, ::-1]
+    assert normal_consistency((v, f), (v, flipped), signed=True) == pytest.approx(-1.0)
+    assert normal_consistency((v, f), (v, flipped)) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="mesh"):
+        normal_consistency(v, (v, f))
