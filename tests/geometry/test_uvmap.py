@@ -1,0 +1,148 @@
+"""Tests of dmap.geometry.uvmap (conventions.md: UV position maps)."""
+
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from dmap.geometry.uvmap import (
+    SENTINEL,
+    cell_centers,
+    from_network_layout,
+    rasterize_uv_map,
+    sample_uv_map,
+    to_network_layout,
+)
+
+
+def _linear_position(uv, side):
+    """A 3D embedding that is affine in (u, v) on each panel."""
+    u, v = uv[:, 0], uv[:, 1]
+    return np.stack([0.3 * u + 0.05 * v, 1.0 + 0.4 * v, 0.1 * side + 0.02 * u], -1)
+
+
+def two_panel_square(half=0.5):
+    """Front and back squares [-half, half]^2, two triangles each (CCW front, CW back in uv)."""
+    sq = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+    panel_uv = np.concatenate([sq, sq])
+    panel_side = np.array([1] * 4 + [-1] * 4)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])
+    return panel_uv, panel_side, faces, _linear_position(panel_uv, panel_side)
+
+
+def grid_panels(n, half=0.8):
+    """Two regular-grid panels with 2 * 2 * n^2 faces; positions affine in (u, v)."""
+    g = np.linspace(-half, half, n + 1)
+    U, V = np.meshgrid(g, g)
+    uv = np.stack([U.ravel(), V.ravel()], -1)
+    k = np.arange(n * (n + 1)).reshape(n, n + 1)[:, :n].ravel()
+    quads = np.stack([k, k + 1, k + n + 2, k + n + 1], -1)
+    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    m = len(uv)
+    panel_uv = np.concatenate([uv, uv])
+    side = np.array([1] * m + [-1] * m)
+    faces = np.concatenate([tri, tri[:, ::-1] + m])
+    return panel_uv, side, faces, _linear_position(panel_uv, side)
+
+
+def test_cell_centers_layout():
+    u, v = cell_centers(4)
+    np.testing.assert_allclose(u, [-0.75, -0.25, 0.25, 0.75])
+    np.testing.assert_allclose(v, [0.75, 0.25, -0.25, -0.75])  # row 0 is the top
+
+
+@pytest.mark.parametrize("R", [8, 16])
+def test_rasterize_two_panel_square_exact(R):
+    panel_uv, side, faces, pos = two_panel_square()
+    uv_map, mask = rasterize_uv_map(panel_uv, side, faces, pos, R)
+    assert uv_map.shape == (2, 3, R, R) and uv_map.dtype == np.float32
+    assert mask.shape == (2, R, R) and mask.dtype == bool
+    u, v = cell_centers(R)
+    UU, VV = np.meshgrid(u, v)
+    inside = (np.abs(UU) <= 0.5) & (np.abs(VV) <= 0.5)
+    for p, s in enumerate((1, -1)):
+        np.testing.assert_array_equal(mask[p], inside)
+        centres = np.stack([UU[inside], VV[inside]], -1)
+        expected = _linear_position(centres, np.full(len(centres), s))
+        np.testing.assert_allclose(uv_map[p][:, inside].T, expected, atol=1e-6)
+        assert (uv_map[p][:, ~inside] == SENTINEL).all()
+
+
+def test_rasterize_degenerate_faces_skipped():
+    panel_uv, side, faces, pos = two_panel_square()
+    faces = np.concatenate([faces, [[0, 0, 1]]])
+    uv_map, mask = rasterize_uv_map(panel_uv, side, faces, pos, 8)
+    ref, ref_mask = rasterize_uv_map(*two_panel_square(), 8)
+    np.testing.assert_array_equal(mask, ref_mask)
+    np.testing.assert_array_equal(uv_map, ref)
+
+
+@pytest.mark.parametrize("R", [64, 128])
+def test_rasterize_speed_2k_faces(R):
+    panel_uv, side, faces, pos = grid_panels(22)  # 1,936 faces
+    rasterize_uv_map(panel_uv, side, faces, pos, R)
+    t = time.perf_counter()
+    uv_map, mask = rasterize_uv_map(panel_uv, side, faces, pos, R)
+    elapsed = time.perf_counter() - t
+    assert elapsed < 0.2, f"{elapsed:.3f}s"  # ~10 ms here; loose bound for shared cores
+    # an affine embedding is reproduced exactly on a fine triangulation
+    u, v = cell_centers(R)
+    UU, VV = np.meshgrid(u, v)
+    inside = (np.abs(UU) <= 0.8) & (np.abs(VV) <= 0.8)
+    np.testing.assert_array_equal(mask[0], inside)
+    centres = np.stack([UU[inside], VV[inside]], -1)
+    np.testing.assert_allclose(uv_map[1][:, inside].T,
+                               _linear_position(centres, -np.ones(len(centres))), atol=1e-5)
+
+
+def test_sample_uv_map_bilinear_and_fallback():
+    panel_uv, side, faces, pos = grid_panels(8)
+    R = 16
+    uv_map, mask = rasterize_uv_map(panel_uv, side, faces, pos, R)
+    rng = np.random.default_rng(0)
+    # interior points: bilinear of an affine map is exact
+    uv = rng.uniform(-0.6, 0.6, (100, 2))
+    s = rng.choice([-1, 1], 100)
+    np.testing.assert_allclose(sample_uv_map(uv_map, uv, s), _linear_position(uv, s), atol=1e-5)
+    # boundary points: the footprint touches empty cells, so the nearest valid cell is used
+    edge = np.array([[0.8, 0.0], [-0.8, 0.8], [0.79, -0.79]])
+    out = sample_uv_map(uv_map, edge, np.array([1, -1, 1]))
+    assert not (out == SENTINEL).any()
+    valid_values = uv_map.transpose(0, 2, 3, 1)[mask]
+    for x in out:
+        assert np.min(np.abs(valid_values - x).max(1)) < 1e-6
+    np.testing.assert_allclose(out, _linear_position(edge, np.array([1, -1, 1])), atol=0.1)
+    with pytest.raises(ValueError, match="side"):
+        sample_uv_map(uv_map, uv[:2], np.array([0, 1]))
+
+
+def test_sample_uv_map_torch_gradient():
+    panel_uv, side, faces, pos = grid_panels(8)
+    uv_map, mask = rasterize_uv_map(panel_uv, side, faces, pos, 16)
+    t = torch.tensor(uv_map, dtype=torch.float64, requires_grad=True)
+    uv = np.array([[0.1, 0.2], [0.8, 0.8]])
+    out = sample_uv_map(t, uv, np.array([1, -1]))
+    np.testing.assert_allclose(out.detach().numpy(), sample_uv_map(uv_map, uv, np.array([1, -1])), atol=1e-6)
+    out.sum().backward()
+    assert t.grad.sum().item() == pytest.approx(6.0)  # weights sum to one per point and channel
+
+
+def test_network_layout_round_trip():
+    panel_uv, side, faces, pos = grid_panels(6)
+    uv_map, mask = rasterize_uv_map(panel_uv, side, faces, pos, 8)
+    x = to_network_layout(uv_map, mask)
+    assert x.shape == (4, 8, 16)
+    np.testing.assert_array_equal(x[:3, :, :8], uv_map[0])
+    np.testing.assert_array_equal(x[:3, :, 8:], uv_map[1])
+    np.testing.assert_array_equal(x[3, :, 8:], mask[1].astype(np.float32))
+    back, back_mask = from_network_layout(x)
+    np.testing.assert_array_equal(back, uv_map)
+    np.testing.assert_array_equal(back_mask, mask)
+    # torch, batched
+    tb = torch.tensor(np.stack([uv_map, uv_map]))
+    xb = to_network_layout(tb, torch.tensor(np.stack([mask, mask])))
+    assert xb.shape == (2, 4, 8, 16)
+    ub, mb = from_network_layout(xb)
+    np.testing.assert_array_equal(ub[1].numpy(), uv_map)
+    np.testing.assert_array_equal(mb[0].numpy(), mask)
