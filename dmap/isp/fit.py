@@ -1,0 +1,176 @@
+"""Latent fit of ISP to a partial panel mask (DMap Sec. 4.3.1, Eq. (z)).
+
+Given the incomplete panel mask ``M~`` (front and back, from the pixels projected to UV space) we look
+for the latent ``z*`` whose panels cover the observed cells as tightly as possible::
+
+    L(z) = 1/|Omega| [ sum_{u in M+} ReLU(s_u(z) + m) - lambda_area sum_{u in Omega} s_u(z) ]
+           + lambda_z ||z||_2
+
+over both panels' cell centres ``Omega`` (``s < 0`` inside). The hinge keeps observed cells inside;
+the area term rewards large ``s`` everywhere, i.e. a small panel, so the panel shrinks onto ``M~``.
+Dividing both sums by ``|Omega| = 2 R^2`` (the paper writes plain sums) makes the defaults independent
+of the grid resolution; this equals Eq. (z) with ``lambda_z`` multiplied by ``|Omega|``.
+
+Initialisation (``LatentFitConfig.init``): ``"mean"`` (default) starts from the mean training latent
+(of the category); ``"iou"`` from the candidate (mean or any training latent) whose predicted mask has
+the highest IoU with ``M~``; ``"objective"`` from the candidate with the lowest ``L(z)``. On the
+4-garment model of ``tests/isp`` with half of each panel removed (top or left half, 150-300
+iterations) the mean and IoU starts ended within 0.01 IoU of each other (mean 0.90 vs IoU 0.89 at
+``lambda_area = 0.02``), so the default is the mean: it is as good there and costs no extra decoding
+of every training latent. ``"iou"`` remains available for large, multi-modal latent tables.
+``lambda_area`` trades completion against over-growth: 0.005 and 0.02 gave 0.88-0.90, 0.08 shrank the
+panels off the observed cells (0.60-0.64).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dmap.errors import InputError
+from dmap.isp.networks import ISPModel
+
+__all__ = ["LatentFitConfig", "LatentFitResult", "fit_latent_to_mask", "panel_iou"]
+
+
+@dataclass(frozen=True)
+class LatentFitConfig:
+    """Settings of the Eq. (z) latent fit.
+
+    Attributes:
+        lambda_area: weight of the area term (relative to the hinge, both per cell).
+        lambda_z: weight of ``||z||_2``.
+        iterations: Adam iterations.
+        lr: Adam learning rate.
+        init: ``"mean"``, ``"iou"`` or ``"objective"`` (see the module docstring).
+        hinge_margin: ``m``; the hinge pushes observed cells to ``s <= -m``.
+    """
+
+    lambda_area: float = 0.02
+    lambda_z: float = 1e-3
+    iterations: int = 300
+    lr: float = 5e-3
+    init: str = "mean"
+    hinge_margin: float = 0.0
+
+
+@dataclass(frozen=True)
+class LatentFitResult:
+    """Output of :func:`fit_latent_to_mask`.
+
+    Attributes:
+        latent: ``z*`` ``(D,)``.
+        panel_mask: complete panel mask ``M`` ``(2, R, R) bool`` (``s <= 0``), panel 0 front.
+        sdf: fitted SDF on the cell centres ``(2, R, R)``.
+        init_latent: the starting latent ``(D,)``.
+        losses: ``(iterations,)`` objective per iteration.
+    """
+
+    latent: torch.Tensor
+    panel_mask: torch.Tensor
+    sdf: torch.Tensor
+    init_latent: torch.Tensor
+    losses: np.ndarray
+
+
+def panel_iou(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray) -> float:
+    """Intersection over union of two boolean masks of the same shape (1.0 if both empty)."""
+    a = torch.as_tensor(np.asarray(a) if not isinstance(a, torch.Tensor) else a).bool()
+    b = torch.as_tensor(np.asarray(b) if not isinstance(b, torch.Tensor) else b).bool()
+    union = (a | b).sum().item()
+    return 1.0 if union == 0 else (a & b).sum().item() / union
+
+
+def _objective(sdf: torch.Tensor, observed: torch.Tensor, z: torch.Tensor,
+               cfg: LatentFitConfig) -> torch.Tensor:
+    """Eq. (z). sdf, observed ``(..., 2, R, R)``; z ``(..., D)``. Returns ``(...)``."""
+    n = sdf.shape[-3] * sdf.shape[-2] * sdf.shape[-1]
+    hinge = (torch.relu(sdf + cfg.hinge_margin) * observed).flatten(-3).sum(-1)
+    area = sdf.flatten(-3).sum(-1)
+    znorm = torch.sqrt((z ** 2).sum(-1) + 1e-12)
+    return (hinge - cfg.lambda_area * area) / n + cfg.lambda_z * znorm
+
+
+def _initial_latent(model: ISPModel, observed: torch.Tensor, category, cfg: LatentFitConfig
+                    ) -> torch.Tensor:
+    mean = model.mean_latent(category).detach()
+    if cfg.init == "mean":
+        return mean.clone()
+    if cfg.init not in ("iou", "objective"):
+        raise ValueError(f"LatentFitConfig.init must be 'iou', 'mean' or 'objective', "
+                         f"got {cfg.init!r}")
+    cands = model.latents.weight.detach()
+    if len(model.config.categories) > 1 and category is not None:
+        c = int(model.category_index(category, 1)[0])
+        cands = cands[model.garment_category == c]
+    cands = torch.cat([mean[None], cands])
+    r = observed.shape[-1]
+    scores = []
+    with torch.no_grad():
+        for z in cands:
+            sdf, _ = model.pattern_grid(z, r, category)
+            if cfg.init == "iou":
+                scores.append(-panel_iou(sdf <= 0, observed))
+            else:
+                scores.append(float(_objective(sdf, observed.float(), z, cfg)))
+    return cands[int(np.argmin(scores))].clone()
+
+
+def fit_latent_to_mask(model: ISPModel, partial_mask: torch.Tensor | np.ndarray,
+                       category: str | int | None = None,
+                       config: LatentFitConfig = LatentFitConfig()) -> LatentFitResult:
+    """Recovers the complete panels from a partial panel mask by Eq. (z).
+
+    Args:
+        model: trained ISP (its weights are not changed).
+        partial_mask: ``M~`` ``(2, R, R)`` bool, panel 0 front, on UV-map cell centres.
+        category: garment category (required for multi-category models).
+        config: fit settings.
+
+    Returns:
+        The fitted latent, complete mask ``M`` and SDF grid.
+
+    Raises:
+        InputError: (a ``ValueError``) ``partial_mask`` has the wrong shape or no observed cell.
+    """
+    observed = torch.as_tensor(np.asarray(partial_mask) if not isinstance(partial_mask, torch.Tensor)
+                               else partial_mask)
+    if observed.ndim != 3 or observed.shape[0] != 2 or observed.shape[1] != observed.shape[2]:
+        raise InputError(f"fit_latent_to_mask: partial_mask must be (2, R, R), "
+                         f"got {tuple(observed.shape)}")
+    observed = observed.bool()
+    if not bool(observed.any()):
+        raise InputError("fit_latent_to_mask: partial_mask is empty (no observed UV cell); "
+                         "cannot fit a garment to nothing")
+    r = observed.shape[-1]
+    device = model.position_mean.device
+    observed = observed.to(device)
+    obs_f = observed.float()
+    was_training = model.training
+    model.eval()
+    flags = [p.requires_grad for p in model.parameters()]
+    for p in model.parameters():
+        p.requires_grad_(False)
+    try:
+        z0 = _initial_latent(model, observed, category, config).to(device)
+        z = z0.clone().requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=config.lr)
+        losses = np.zeros(config.iterations)
+        for it in range(config.iterations):
+            sdf, _ = model.pattern_grid(z, r, category)
+            loss = _objective(sdf, obs_f, z, config)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses[it] = loss.item()
+        with torch.no_grad():
+            sdf, _ = model.pattern_grid(z, r, category)
+    finally:
+        for p, f in zip(model.parameters(), flags):
+            p.requires_grad_(f)
+        model.train(was_training)
+    z_star = z.detach()
+    return LatentFitResult(latent=z_star, panel_mask=(sdf <= 0).cpu(), sdf=sdf.detach().cpu(),
+                           init_latent=z0.detach(), losses=losses)

@@ -1,0 +1,337 @@
+"""Training of the Implicit Sewing Pattern model (auto-decoder, Li et al. 2023).
+
+Per step, for a batch of garments:
+
+* SDF loss: L1 between clamped predicted and clamped exact signed distances (``dmap.isp.sdf``) of
+  both panels, on UV points drawn uniformly in ``[-1, 1]^2`` and near the panel boundaries (boundary
+  points plus Gaussian noise at two scales). Targets are computed once per garment into a pool.
+* Label loss: cross-entropy of the nearest-boundary label of each panel, on pool points within
+  ``label_band`` of that panel's boundary.
+* Atlas loss: L1 between the atlas output and the normalised rest position at UV-map cell centres
+  inside the rest mask (the UV-map form of the rest garment, ``(2, 3, R, R)`` + ``(2, R, R)``).
+* Latent regulariser: ``lambda_latent * mean ||z||^2``.
+
+Adam with separate learning rates for networks and latent codes. Checkpoints (model as safetensors +
+JSON, optimiser via ``torch.save``/``torch.load(weights_only=True)``) make runs resumable; losses go to
+``losses.jsonl``. The entry point is :func:`train_isp`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from dmap.errors import ConfigError, InputError
+from dmap.isp.networks import DEFAULT_CATEGORIES, ISPConfig, ISPModel, load_isp, save_isp
+from dmap.isp.sdf import PanelShape, cell_centres, polygon_sdf_and_label, sample_boundary
+
+__all__ = ["ISPGarment", "ISPTrainConfig", "train_isp", "garment_positions_stats"]
+
+
+@dataclass(frozen=True)
+class ISPGarment:
+    """One training garment for ISP.
+
+    Attributes:
+        front: front panel (side +1).
+        back: back panel (side -1).
+        category: garment category name.
+        rest_uv_map: optional ``(2, 3, R, R) float`` rest positions in metres (panel 0 front), the
+            UV-map layout of conventions.md; ``None`` trains the pattern net only for this garment.
+        rest_mask: ``(2, R, R) bool`` valid cells of ``rest_uv_map``.
+    """
+
+    front: PanelShape
+    back: PanelShape
+    category: str = "skirt"
+    rest_uv_map: np.ndarray | None = None
+    rest_mask: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class ISPTrainConfig:
+    """Training hyper-parameters.
+
+    ``model.num_garments`` and ``model.categories`` are filled from the dataset (for
+    ``"embedding"`` conditioning the given ``categories`` are kept when they cover the dataset).
+
+    Attributes:
+        model: architecture.
+        steps: optimisation steps.
+        garments_per_step: garments per batch.
+        points_per_garment: pattern-net UV samples per garment and step.
+        atlas_points_per_garment: atlas samples (UV-map cells) per garment and step.
+        pool_size: precomputed SDF samples per garment.
+        near_boundary_fraction: fraction of the pool drawn near the boundaries.
+        boundary_sigmas: standard deviations of the near-boundary noise (UV units).
+        sdf_clamp: clamp ``delta`` of the SDF L1 loss.
+        label_band: label loss on points with ``|s| < label_band``.
+        weight_sdf, weight_label, weight_atlas, lambda_latent: loss weights.
+        lr_net, lr_latent: Adam learning rates.
+        lr_decay_final: learning rate factor reached at the last step (cosine schedule).
+        seed: RNG seed.
+        log_every, checkpoint_every: in steps.
+        progress: show a tqdm bar.
+    """
+
+    model: ISPConfig = field(default_factory=ISPConfig)
+    steps: int = 20_000
+    garments_per_step: int = 8
+    points_per_garment: int = 1024
+    atlas_points_per_garment: int = 512
+    pool_size: int = 16_384
+    near_boundary_fraction: float = 0.6
+    boundary_sigmas: tuple[float, ...] = (0.01, 0.05)
+    sdf_clamp: float = 1.0
+    label_band: float = 0.05
+    weight_sdf: float = 1.0
+    weight_label: float = 0.05
+    weight_atlas: float = 1.0
+    lambda_latent: float = 1e-4
+    lr_net: float = 5e-4
+    lr_latent: float = 2e-3
+    lr_decay_final: float = 0.1
+    seed: int = 0
+    log_every: int = 50
+    checkpoint_every: int = 1000
+    progress: bool = True
+
+
+def garment_positions_stats(dataset: Sequence[ISPGarment], categories: Sequence[str]
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-category normalisation of rest positions: mean and a scalar scale.
+
+    Args:
+        dataset: garments.
+        categories: category names ``C``.
+
+    Returns:
+        ``(mean (C, 3), scale (C,))``; ``scale`` is the largest per-axis standard deviation (1 where a
+        category has no rest positions).
+    """
+    mean = np.zeros((len(categories), 3))
+    scale = np.ones(len(categories))
+    for c, name in enumerate(categories):
+        pts = [g.rest_uv_map.transpose(0, 2, 3, 1)[np.asarray(g.rest_mask, bool)]
+               for g in dataset if g.category == name and g.rest_uv_map is not None]
+        if pts:
+            allp = np.concatenate(pts)
+            mean[c] = allp.mean(0)
+            scale[c] = max(float(allp.std(0).max()), 1e-6)
+    return mean, scale
+
+
+def _model_config(dataset: Sequence[ISPGarment], cfg: ISPConfig) -> ISPConfig:
+    cats = sorted({g.category for g in dataset}, key=lambda c: (
+        DEFAULT_CATEGORIES.index(c) if c in DEFAULT_CATEGORIES else len(DEFAULT_CATEGORIES), c))
+    if cfg.conditioning == "per_category":
+        if len(cats) != 1:
+            raise ConfigError(f"train_isp: per-category ISP needs one category, dataset has {cats}")
+        categories = tuple(cats)
+    else:
+        categories = cfg.categories if set(cats) <= set(cfg.categories) else tuple(cats)
+    return dataclasses.replace(cfg, num_garments=len(dataset), categories=categories)
+
+
+def _build_pool(dataset: Sequence[ISPGarment], cfg: ISPTrainConfig, num_labels: int
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """SDF sample pool: uv ``(G, N, 2)``, sdf ``(G, N, 2)``, labels ``(G, N, 2)``."""
+    rng = np.random.default_rng(cfg.seed)
+    n = cfg.pool_size
+    n_near = int(round(n * cfg.near_boundary_fraction))
+    uvs, sdfs, labs = [], [], []
+    for gi, g in enumerate(dataset):
+        parts = [rng.uniform(-1.0, 1.0, size=(n - n_near, 2))]
+        per = np.array_split(np.arange(n_near), 2 * len(cfg.boundary_sigmas))
+        k = 0
+        for panel in (g.front, g.back):
+            for sigma in cfg.boundary_sigmas:
+                m = len(per[k])
+                k += 1
+                parts.append(sample_boundary(panel, m, rng) + rng.normal(0.0, sigma, (m, 2)))
+        uv = np.clip(np.concatenate(parts), -1.0, 1.0)
+        s_f, l_f = polygon_sdf_and_label(uv, g.front)
+        s_b, l_b = polygon_sdf_and_label(uv, g.back)
+        lab = np.stack([l_f, l_b], 1)
+        if lab.min() < 0 or lab.max() >= num_labels:
+            raise InputError(f"train_isp: garment {gi} has labels outside [0, {num_labels})")
+        uvs.append(uv)
+        sdfs.append(np.stack([s_f, s_b], 1))
+        labs.append(lab)
+    return (torch.as_tensor(np.stack(uvs), dtype=torch.float32),
+            torch.as_tensor(np.stack(sdfs), dtype=torch.float32),
+            torch.as_tensor(np.stack(labs), dtype=torch.int64))
+
+
+def _build_atlas_targets(dataset: Sequence[ISPGarment], mean: np.ndarray, scale: np.ndarray,
+                         categories: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Atlas targets padded per garment: ``(G, M, 6)`` = (u, v, side, x, y, z normalised), counts."""
+    rows, counts = [], []
+    for gi, g in enumerate(dataset):
+        if g.rest_uv_map is None:
+            rows.append(np.zeros((0, 6)))
+            counts.append(0)
+            continue
+        uvmap = np.asarray(g.rest_uv_map, dtype=np.float64)
+        mask = np.asarray(g.rest_mask, dtype=bool)
+        r = uvmap.shape[-1]
+        if uvmap.shape != (2, 3, r, r) or mask.shape != (2, r, r):
+            raise InputError(f"train_isp: garment {gi}: rest_uv_map must be (2, 3, R, R) and "
+                             f"rest_mask (2, R, R), got {uvmap.shape} and {mask.shape}")
+        c = categories.index(g.category)
+        centres = cell_centres(r)
+        per_side = []
+        for p, side in ((0, 1.0), (1, -1.0)):
+            m = mask[p]
+            xyz = (uvmap[p].transpose(1, 2, 0)[m] - mean[c]) / scale[c]
+            uv = centres[m]
+            per_side.append(np.concatenate([uv, np.full((len(uv), 1), side), xyz], 1))
+        a = np.concatenate(per_side)
+        rows.append(a)
+        counts.append(len(a))
+    m = max(1, max(counts))
+    out = np.zeros((len(dataset), m, 6))
+    for gi, a in enumerate(rows):
+        out[gi, :len(a)] = a
+    return torch.as_tensor(out, dtype=torch.float32), torch.as_tensor(counts)
+
+
+def _checkpoint_paths(out_dir: Path) -> dict[str, Path]:
+    return {"model": out_dir / "checkpoint.safetensors",
+            "optimizer": out_dir / "checkpoint_optimizer.pt",
+            "state": out_dir / "checkpoint_state.json"}
+
+
+def _save_checkpoint(out_dir: Path, model: ISPModel, opt: torch.optim.Optimizer, step: int) -> None:
+    paths = _checkpoint_paths(out_dir)
+    save_isp(model, paths["model"])
+    torch.save(opt.state_dict(), paths["optimizer"])
+    paths["state"].write_text(json.dumps({"step": step}))
+
+
+def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: str | Path,
+              resume: bool = True) -> ISPModel:
+    """Trains ISP on a list of garments.
+
+    Args:
+        dataset: training garments (their order is the latent table's order).
+        config: hyper-parameters.
+        out_dir: output folder; receives ``isp.safetensors``/``isp.json`` (final model),
+            ``checkpoint*`` files and ``losses.jsonl``.
+        resume: continue from the checkpoint in ``out_dir`` if there is one.
+
+    Returns:
+        The trained model (eval mode, CPU).
+    """
+    if not dataset:
+        raise InputError("train_isp: empty dataset")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)
+    mcfg = _model_config(dataset, config.model)
+    model = ISPModel(mcfg)
+    mean, scale = garment_positions_stats(dataset, mcfg.categories)
+    with torch.no_grad():
+        model.position_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        model.position_scale.copy_(torch.as_tensor(scale, dtype=torch.float32))
+        model.garment_category.copy_(torch.as_tensor(
+            [mcfg.categories.index(g.category) for g in dataset]))
+
+    net_params = [p for n, p in model.named_parameters() if not n.startswith("latents.")]
+    opt = torch.optim.Adam([{"params": net_params, "lr": config.lr_net},
+                            {"params": model.latents.parameters(), "lr": config.lr_latent}])
+    base_lrs = [config.lr_net, config.lr_latent]
+
+    start = 0
+    ckpt = _checkpoint_paths(out)
+    if resume and ckpt["state"].is_file():
+        loaded = load_isp(ckpt["model"])
+        if loaded.config != mcfg:
+            raise ConfigError(f"train_isp: checkpoint {ckpt['model']} was made with a different "
+                             f"model config ({loaded.config} vs {mcfg})")
+        model.load_state_dict(loaded.state_dict())
+        opt.load_state_dict(torch.load(ckpt["optimizer"], weights_only=True))
+        start = int(json.loads(ckpt["state"].read_text())["step"])
+
+    pool_uv, pool_sdf, pool_lab = _build_pool(dataset, config, mcfg.num_labels)
+    atlas_rows, atlas_counts = _build_atlas_targets(dataset, mean, scale, mcfg.categories)
+    has_atlas = bool((atlas_counts > 0).any())
+    n_garments = len(dataset)
+    b = min(config.garments_per_step, n_garments)
+    delta = config.sdf_clamp
+    log_file = (out / "losses.jsonl").open("a")
+    model.train()
+    gen = torch.Generator().manual_seed(config.seed * 1_000_003 + start)
+    bar = tqdm(range(start, config.steps), initial=start, total=config.steps,
+               disable=not config.progress, desc="ISP", leave=False)
+    t0 = time.time()
+    try:
+        for step in bar:
+            frac = step / max(1, config.steps - 1)
+            factor = config.lr_decay_final + (1 - config.lr_decay_final) * 0.5 * (
+                1 + math.cos(math.pi * frac))
+            for group, lr in zip(opt.param_groups, base_lrs):
+                group["lr"] = float(lr * factor)
+            gids = torch.randperm(n_garments, generator=gen)[:b]
+            pidx = torch.randint(0, config.pool_size, (b, config.points_per_garment), generator=gen)
+            uv = pool_uv[gids[:, None], pidx].reshape(-1, 2)
+            gt_sdf = pool_sdf[gids[:, None], pidx].reshape(-1, 2)
+            gt_lab = pool_lab[gids[:, None], pidx].reshape(-1, 2)
+            zg = model.latents(gids)                                    # (b, D)
+            z = zg.repeat_interleave(config.points_per_garment, dim=0)
+            cat = model.garment_category[gids].repeat_interleave(config.points_per_garment)
+            sdf, logits = model.pattern(uv, z, cat)
+            loss_sdf = (sdf.clamp(-delta, delta) - gt_sdf.clamp(-delta, delta)).abs().mean()
+            near = gt_sdf.abs() < config.label_band                     # (n, 2)
+            if bool(near.any()):
+                loss_label = F.cross_entropy(logits[near], gt_lab[near])
+            else:
+                loss_label = sdf.new_zeros(())
+            loss_atlas = sdf.new_zeros(())
+            if has_atlas and config.weight_atlas > 0:
+                counts = atlas_counts[gids]
+                ok = counts > 0
+                if bool(ok.any()):
+                    g_ok = gids[ok]
+                    m = config.atlas_points_per_garment
+                    r = torch.rand((len(g_ok), m), generator=gen)
+                    aidx = (r * counts[ok, None]).long()
+                    rows = atlas_rows[g_ok[:, None], aidx].reshape(-1, 6)
+                    za = model.latents(g_ok).repeat_interleave(m, dim=0)
+                    cat_a = model.garment_category[g_ok].repeat_interleave(m)
+                    pred = model.atlas(rows[:, :2], rows[:, 2], za, cat_a, normalised=True)
+                    loss_atlas = (pred - rows[:, 3:]).abs().mean()
+            loss_latent = (zg ** 2).sum(1).mean()
+            loss = (config.weight_sdf * loss_sdf + config.weight_label * loss_label
+                    + config.weight_atlas * loss_atlas + config.lambda_latent * loss_latent)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            done = step + 1
+            if done % config.log_every == 0 or done == config.steps:
+                rec = {"step": done, "loss": loss.item(), "sdf": loss_sdf.item(),
+                       "label": loss_label.item(), "atlas": loss_atlas.item(),
+                       "latent": loss_latent.item(), "lr_net": opt.param_groups[0]["lr"],
+                       "elapsed_s": round(time.time() - t0, 3)}
+                log_file.write(json.dumps(rec) + "\n")
+                log_file.flush()
+                bar.set_postfix(sdf=f"{rec['sdf']:.4f}", atlas=f"{rec['atlas']:.4f}")
+            if done % config.checkpoint_every == 0 and done < config.steps:
+                _save_checkpoint(out, model, opt, done)
+    finally:
+        log_file.close()
+        bar.close()
+    model.eval()
+    _save_checkpoint(out, model, opt, max(start, config.steps))
+    save_isp(model, out / "isp.safetensors")
+    return model
