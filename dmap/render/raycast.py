@@ -26,15 +26,9 @@ def _warp():
     """Import and initialise warp once, with the kernel cache in the project."""
     global _WARP, _KERNEL
     if _WARP is None:
-        if "WARP_CACHE_PATH" not in os.environ:
-            cache = Path(__file__).resolve().parents[2] / ".cache" / "warp"
-            if cache.parent.is_dir():
-                os.environ["WARP_CACHE_PATH"] = str(cache)
-        import warp as wp
+        from dmap._warp import init_warp
 
-        if hasattr(wp.config, "log_level"):
-            wp.config.log_level = max(int(wp.config.log_level), 30)  # no init/compile banners
-        wp.init()
+        wp = init_warp()
 
         @wp.kernel
         def _cast_kernel(
