@@ -178,7 +178,7 @@ class OracleGarmentPrior(_OracleBase):
         g = t.garment
         rest_mesh = GarmentMeshData(g.category, t.rest_vertices.copy(), g.panel_uv, g.panel_side.astype(np.int64),
                                     g.faces, g.vertex_of_panel)
-        posed_mesh = GarmentMeshData(g.category, t.posed_vertices.copy(), g.panel_uv,
+        posed_mesh = GarmentMeshData(g.category, t.garment_vertices.copy(), g.panel_uv,
                                      g.panel_side.astype(np.int64), g.faces, g.vertex_of_panel)
         uv_map, uv_mask = t.uv_map(self.resolution)
         rest = RestGarment(np.zeros(1, np.float32), uv_mask.copy(), rest_mesh)

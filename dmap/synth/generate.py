@@ -1,0 +1,227 @@
+"""Making synthetic samples: body, pattern, sewing, motion, drape, view; and a resumable batch run.
+
+One sample is fully determined by ``(seed, category, index)``: the generator derives every random
+choice from ``np.random.default_rng([seed, category_id, index, attempt])``. A batch run skips the
+samples whose files exist, writes each file atomically, and spreads the work over worker
+processes (warp's CPU kernels are single-threaded: one worker per core).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from dmap.types import CATEGORIES
+
+
+@dataclass
+class SynthConfig:
+    """Settings of the synthetic world (the ``dmap-synth`` config).
+
+    Attributes:
+        out_dir: dataset root; samples go to ``<out_dir>/<category>/<index:06d>.npz``.
+        categories: which garment categories to make.
+        count: samples per category (indices ``start .. start + count - 1``).
+        start: first index.
+        seed: global seed; a sample's randomness derives from (seed, category, index).
+        workers: worker processes (one per core is the most that helps).
+        resolution: image resolution the samples render at on load (stored in docs only; the
+            renders are not stored).
+        edge_length: target garment edge length in metres (~2k vertices at 0.015-0.02).
+        body_resolution: ``"full"`` or ``"low"`` anny mesh for the collider and the stored body.
+        motion_frames: length of each procedural motion sequence (frames at 60 fps).
+        min_frame: earliest frame of the motion a sample may be taken from.
+        view_angle_deg: the view rotation about the vertical axis is uniform in +-this.
+        max_penetration: reject a drape with more than this fraction of vertices inside the body.
+        attempts: how many draws to try before a sample is recorded as failed.
+        embed_body: store the body mesh in the file (for shipped examples) instead of rebuilding it.
+    """
+
+    out_dir: str = "data/synth"
+    categories: list = field(default_factory=lambda: list(CATEGORIES))
+    count: int = 1
+    start: int = 0
+    seed: int = 0
+    workers: int = 1
+    resolution: int = 128
+    edge_length: float = 0.02
+    body_resolution: str = "full"
+    motion_frames: int = 90
+    min_frame: int = 20
+    view_angle_deg: float = 45.0
+    max_penetration: float = 0.01
+    attempts: int = 3
+    embed_body: bool = False
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` with a one-line message for a bad setting."""
+        from dmap.errors import ConfigError
+
+        for c in self.categories:
+            if c not in CATEGORIES:
+                raise ConfigError(f"unknown category {c!r}; expected one of {', '.join(CATEGORIES)}")
+        checks = [
+            ("count", self.count >= 0, ">= 0"), ("start", self.start >= 0, ">= 0"),
+            ("workers", self.workers >= 1, ">= 1"), ("resolution", 16 <= self.resolution <= 2048, "in [16, 2048]"),
+            ("edge_length", 0.003 <= self.edge_length <= 0.1, "in [0.003, 0.1] metres"),
+            ("motion_frames", self.motion_frames >= 1, ">= 1"),
+            ("min_frame", 0 <= self.min_frame < self.motion_frames, "in [0, motion_frames)"),
+            ("view_angle_deg", 0 <= self.view_angle_deg <= 180, "in [0, 180]"),
+            ("max_penetration", 0 <= self.max_penetration <= 1, "in [0, 1]"),
+            ("attempts", self.attempts >= 1, ">= 1"),
+        ]
+        for name, ok, rule in checks:
+            if not ok:
+                raise ConfigError(f"synth.{name} = {getattr(self, name)!r} is invalid; it must be {rule}")
+        if self.body_resolution not in ("full", "low"):
+            raise ConfigError(f"synth.body_resolution = {self.body_resolution!r}; use 'full' or 'low'")
+
+
+def sample_path(root: str | os.PathLike, category: str, index: int) -> Path:
+    """Where sample ``index`` of ``category`` is stored."""
+    return Path(root) / category / f"{index:06d}.npz"
+
+
+def generate_sample(category: str, index: int, config: SynthConfig,
+                    log: Callable[[str], None] | None = None) -> Any:
+    """Make one sample (not saved). Returns a ``dmap.synth.dataset.SyntheticSample``.
+
+    Raises:
+        RuntimeError: no attempt produced a drape within ``config.max_penetration``.
+    """
+    from dmap.synth.body import BodyModel, sample_shape
+    from dmap.synth.dataset import RenderSettings, SyntheticSample
+    from dmap.synth.drape import DrapeSettings, drape
+    from dmap.synth.motion import sample_motion
+    from dmap.synth.patterns import make_pattern, sample_params
+    from dmap.synth.sewing import triangulate_pattern
+
+    cat_id = CATEGORIES.index(category)
+    last_error = "no attempt"
+    for attempt in range(config.attempts):
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([config.seed, cat_id, index, attempt])
+        model = BodyModel(config.body_resolution)
+        shape = sample_shape(rng)
+        params = sample_params(category, rng, model.measurements(shape))
+        pattern = make_pattern(category, params)
+        garment = triangulate_pattern(pattern, edge_length=config.edge_length)
+        t_pattern = time.perf_counter() - t0
+        motion = sample_motion(rng, num_frames=config.motion_frames)
+        frame = int(rng.integers(config.min_frame, config.motion_frames))
+        result = drape(garment, model, shape, motion, frame, DrapeSettings(), rng)
+        t_drape = time.perf_counter() - t0 - t_pattern
+        stats = {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v)
+                 for k, v in dict(result.stats).items()}
+        pen = float(stats.get("inside_fraction", stats.get("penetration_fraction", 0.0)))
+        if not math.isfinite(pen) or pen > config.max_penetration or not np.isfinite(result.vertices).all():
+            last_error = f"attempt {attempt}: penetration {pen:.4f} > {config.max_penetration}"
+            if log:
+                log(f"{category}/{index}: {last_error}; retrying")
+            continue
+        posed_body = model.forward(shape, motion.poses[frame])
+        view = math.radians(float(rng.uniform(-config.view_angle_deg, config.view_angle_deg)))
+        info = {
+            "motion": getattr(motion, "kind", "unknown"), "frame_index": frame, "attempt": attempt,
+            "drape": stats, "seconds": {"pattern": round(t_pattern, 3), "drape": round(t_drape, 3)},
+            "num_vertices": int(garment.num_vertices),
+        }
+        return SyntheticSample(
+            category=category, index=index, seed=config.seed, pattern_json=pattern.to_json(),
+            edge_length=config.edge_length, body_params=posed_body.params(),
+            posed_vertices=np.asarray(result.vertices, np.float32),
+            rest_vertices=np.asarray(result.rest_vertices, np.float32),
+            view_angle=view, appearance_seed=int(rng.integers(0, 2**31 - 1)), info=info,
+            render_settings=RenderSettings(resolution=config.resolution),
+        )
+    raise RuntimeError(f"{category}/{index}: no acceptable drape after {config.attempts} attempts ({last_error})")
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _make_one(args: tuple[str, int, dict]) -> tuple[str, int, str | None, float]:
+    category, index, cfg_dict = args
+    config = SynthConfig(**cfg_dict)
+    t0 = time.perf_counter()
+    try:
+        sample = generate_sample(category, index, config)
+        sample.save(sample_path(config.out_dir, category, index), embed_body=config.embed_body)
+        return category, index, None, time.perf_counter() - t0
+    except Exception as exc:  # recorded in failures.jsonl; the batch goes on
+        return category, index, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}", time.perf_counter() - t0
+
+
+def pending_tasks(config: SynthConfig) -> list[tuple[str, int]]:
+    """The (category, index) pairs of the run whose files do not exist yet (for resumption)."""
+    todo = []
+    for index in range(config.start, config.start + config.count):
+        for category in config.categories:
+            if not sample_path(config.out_dir, category, index).exists():
+                todo.append((category, index))
+    return todo
+
+
+def run_batch(config: SynthConfig, progress: bool = True) -> dict:
+    """Generate every missing sample of ``config``; returns counts and timings.
+
+    Interrupting the run loses at most the samples in flight: each file is written atomically,
+    and a rerun with the same settings continues with the missing ones.
+    """
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    config.validate()
+    root = Path(config.out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "synth_config.json").write_text(json.dumps(asdict(config), indent=2) + "\n")
+    todo = pending_tasks(config)
+    cfg = asdict(config)
+    done, failed, seconds = 0, 0, []
+    bar = tqdm(total=len(todo), desc="dmap-synth", unit="sample", disable=not progress)
+    failures = root / "failures.jsonl"
+
+    def record(item: tuple[str, int, str | None, float]) -> None:
+        nonlocal done, failed
+        category, index, error, secs = item
+        if error is None:
+            done += 1
+            seconds.append(secs)
+        else:
+            failed += 1
+            with failures.open("a") as fh:
+                fh.write(json.dumps({"category": category, "index": index, "error": error}) + "\n")
+        bar.update(1)
+        bar.set_postfix(ok=done, failed=failed)
+
+    tasks = [(c, i, cfg) for c, i in todo]
+    if config.workers == 1 or len(tasks) <= 1:
+        _worker_init()
+        for t in tasks:
+            record(_make_one(t))
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(config.workers, initializer=_worker_init, maxtasksperchild=50) as pool:
+            for item in pool.imap_unordered(_make_one, tasks):
+                record(item)
+    bar.close()
+    return {"generated": done, "failed": failed, "skipped_existing": config.count * len(config.categories) - len(todo),
+            "seconds_per_sample": float(np.mean(seconds)) if seconds else None}
+
+
+def fixture_config(out_dir: str | os.PathLike, categories: Sequence[str] = CATEGORIES) -> SynthConfig:
+    """Settings of the tiny test fixture: one sample per category, low-res body, short motion."""
+    return SynthConfig(out_dir=str(out_dir), categories=list(categories), count=1, resolution=64,
+                       edge_length=0.03, body_resolution="low", motion_frames=30, min_frame=10)
