@@ -1,0 +1,100 @@
+"""End to end: the main job on the shipped example and on the fixture, through the console script."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import script
+from dmap.errors import NumericalError
+from dmap.io import load_input, write_reconstruction
+from dmap.pipeline import Pipeline
+from dmap.registry import STAGES, build_registry
+from dmap.types import GarmentMeshData, PosedGarment
+
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
+
+
+def test_main_job_reconstructs_the_shipped_example(tmp_path, cli_env):
+    out = tmp_path / "example"
+    run = subprocess.run([script("dmap-reconstruct"), f"output_dir={out}", f"hydra.run.dir={tmp_path / 'run'}"],
+                         env=cli_env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["body.ply", "config.yaml", "garment.obj", "garment_rest.obj", "maps.npz", "summary.json"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["category"] == "skirt"
+    # every stage is an oracle here, so the result is the ground truth itself
+    assert summary["metrics"]["chamfer_cm"] < 0.05 and summary["metrics"]["iou"] > 0.99
+    obj = (out / "garment.obj").read_text().splitlines()
+    assert sum(line.startswith("v ") for line in obj) == summary["num_vertices"]
+    assert any(line.startswith("vt ") for line in obj) and any(line.startswith("f ") for line in obj)
+    maps = np.load(out / "maps.npz")
+    assert maps["partial_mask"].any() and maps["partial_uv"].shape[:2] == (2, 3)
+
+
+@pytest.fixture(scope="module")
+def registry():
+    return build_registry(autoload=False)
+
+
+def _oracle_pipeline(registry, **overrides):
+    configs = {s: registry.get(s, "none" if s.endswith("refiner") else "oracle").config_class(
+        name="none" if s.endswith("refiner") else "oracle") for s in STAGES}
+    configs.update(overrides)
+    return Pipeline.from_configs(configs, registry=registry)
+
+
+@pytest.mark.parametrize("category", ["skirt", "trousers", "shirt", "open_shirt"])
+def test_partial_uv_map_from_ground_truth_mapping(registry, category):
+    """Back-projection of the true mapping fills most of the true panel mask, at the true positions."""
+    inp = load_input(FIXTURE / category / "000000.npz")
+    result = _oracle_pipeline(registry).run(inp)
+    partial = result.observations.partial_uv
+    gt_uv, gt_mask = inp.ground_truth.uv_map(partial.resolution)
+    observed = np.asarray(partial.mask)
+    from scipy.ndimage import binary_dilation
+
+    near = np.stack([binary_dilation(m) for m in gt_mask])  # pixels at a panel edge may land one cell out
+    assert (observed & ~near).sum() <= 0.01 * observed.sum()  # observed cells lie on the pattern
+    assert observed.sum() >= 0.5 * gt_mask.sum()  # front and back together see most of it
+    both = observed & gt_mask
+    err = np.linalg.norm(np.asarray(partial.positions) - gt_uv, axis=1)[both]
+    assert np.median(err) < 0.01  # within a centimetre (a pixel is ~0.5-1 cm here)
+
+
+def test_nan_during_refinement_fails_cleanly(registry, tmp_path):
+    class NaNRefiner:  # a refiner whose optimisation diverged
+        def refine(self, garment, rest, observations, body):
+            return PosedGarment(_nan_mesh(garment.mesh))
+
+    pipeline = _oracle_pipeline(registry)
+    pipeline.stages["garment_refiner"] = NaNRefiner()
+    with pytest.raises(NumericalError, match="NaN or infinite vertices"):
+        pipeline.run(load_input(FIXTURE / "skirt" / "000000.npz"))
+
+
+def _nan_mesh(m):
+    # GarmentMeshData rejects NaN on construction, so bypass its check the way a buggy plugin might
+    out = object.__new__(GarmentMeshData)
+    for name in ("category", "panel_uv", "panel_side", "faces", "vertex_of_panel"):
+        object.__setattr__(out, name, getattr(m, name))
+    object.__setattr__(out, "vertices", np.full(np.asarray(m.vertices).shape, np.nan, np.float32))
+    return out
+
+
+def test_failed_write_leaves_nothing(registry, tmp_path, monkeypatch):
+    result = _oracle_pipeline(registry).run(load_input(FIXTURE / "shirt" / "000000.npz"))
+    import dmap.io as io
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(io.np, "savez_compressed", boom)
+    with pytest.raises(OSError):
+        write_reconstruction(result, tmp_path / "out")
+    assert list(tmp_path.iterdir()) == []

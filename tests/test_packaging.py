@@ -1,0 +1,68 @@
+"""Packaging: every package folder is installed, and configs/assets are found from a built wheel."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_every_package_folder_is_listed():
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(cfg["packages"])
+    found = {".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "dmap").rglob("__init__.py")}
+    assert found <= listed, f"add to pyproject packages: {sorted(found - listed)}"
+    assert cfg["package-dir"] == {"dmap": "dmap", "dmap_plugins": "plugins", "dmap_conf": "conf"}
+
+
+def test_torch_requirement_admits_the_cpu_build():
+    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    torch = next(d for d in deps if re.match(r"torch\b", d))
+    from packaging.specifiers import SpecifierSet
+
+    spec = SpecifierSet(torch[len("torch"):])
+    assert "2.13.0" in spec and "2.6.0" in spec  # the CPU build here, and older user builds
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    out = tmp_path_factory.mktemp("wheel")
+    run = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+                          "-w", str(out), str(REPO)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    return next(out.glob("dmap-*.whl"))
+
+
+def test_wheel_contains_configs_plugins_and_example(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for required in ("dmap_conf/reconstruct.yaml", "dmap_conf/synth.yaml", "dmap_conf/experiment/no_refine.yaml",
+                     "dmap_conf/paths/default.yaml", "dmap_plugins/oracle.py",
+                     "dmap_plugins/assets/examples/synthetic_skirt.npz", "dmap/registry.py"):
+        assert required in names, required
+    entry_points = next(n for n in names if n.endswith("entry_points.txt"))
+    text = zipfile.ZipFile(wheel).read(entry_points).decode()
+    assert "[dmap]" in text and "dmap_plugins.oracle" in text
+
+
+def test_configs_compose_from_the_installed_wheel(wheel, tmp_path):
+    site = tmp_path / "site"
+    run = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    # -I ignores PYTHONPATH and the checkout; the wheel's folder goes first on sys.path by hand
+    code = (f"import sys; sys.path.insert(0, {str(site)!r}); import dmap, dmap_conf;"
+            f"assert dmap.__file__.startswith({str(site)!r}), dmap.__file__;"
+            "from dmap.cli.config import compose; cfg = compose('reconstruct', ['experiment=no_refine']);"
+            "import os; assert os.path.isfile(cfg.input), cfg.input; print(cfg.garment_refiner.name)")
+    env = {"DMAP_DISABLE_PLUGIN_AUTOLOAD": "1", "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-I", "-c", code], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "none"
