@@ -35,7 +35,9 @@ class SynthConfig:
         workers: worker processes (one per core is the most that helps).
         resolution: image resolution the samples render at on load (stored in docs only; the
             renders are not stored).
-        edge_length: target garment edge length in metres (~2k vertices at 0.015-0.02).
+        edge_length: garment edge length in metres when ``target_vertices`` is 0.
+        target_vertices: choose each garment's edge length so that its mesh has about this many
+            vertices (a long skirt and a short top then cost the same to drape); 0 disables.
         body_resolution: ``"full"`` or ``"low"`` anny mesh for the collider and the stored body.
         motion_frames: length of each procedural motion sequence (frames at 60 fps).
         min_frame: earliest frame of the motion a sample may be taken from.
@@ -53,6 +55,7 @@ class SynthConfig:
     workers: int = 1
     resolution: int = 128
     edge_length: float = 0.02
+    target_vertices: int = 2000
     body_resolution: str = "full"
     motion_frames: int = 90
     min_frame: int = 20
@@ -72,6 +75,8 @@ class SynthConfig:
             ("count", self.count >= 0, ">= 0"), ("start", self.start >= 0, ">= 0"),
             ("workers", self.workers >= 1, ">= 1"), ("resolution", 16 <= self.resolution <= 2048, "in [16, 2048]"),
             ("edge_length", 0.003 <= self.edge_length <= 0.1, "in [0.003, 0.1] metres"),
+            ("target_vertices", self.target_vertices == 0 or 200 <= self.target_vertices <= 50000,
+             "0 or in [200, 50000]"),
             ("motion_frames", self.motion_frames >= 1, ">= 1"),
             ("min_frame", 0 <= self.min_frame < self.motion_frames, "in [0, motion_frames)"),
             ("view_angle_deg", 0 <= self.view_angle_deg <= 180, "in [0, 180]"),
@@ -113,7 +118,11 @@ def generate_sample(category: str, index: int, config: SynthConfig,
         shape = sample_shape(rng)
         params = sample_params(category, rng, model.measurements(shape))
         pattern = make_pattern(category, params)
-        garment = triangulate_pattern(pattern, edge_length=config.edge_length)
+        edge_length = config.edge_length
+        garment = triangulate_pattern(pattern, edge_length=edge_length)
+        if config.target_vertices:
+            edge_length = edge_length_for(garment, config.target_vertices, edge_length)
+            garment = triangulate_pattern(pattern, edge_length=edge_length)
         t_pattern = time.perf_counter() - t0
         motion = sample_motion(rng, num_frames=config.motion_frames)
         frame = int(rng.integers(config.min_frame, config.motion_frames))
@@ -136,13 +145,28 @@ def generate_sample(category: str, index: int, config: SynthConfig,
         }
         return SyntheticSample(
             category=category, index=index, seed=config.seed, pattern_json=pattern.to_json(),
-            edge_length=config.edge_length, body_params=posed_body.params(),
+            edge_length=edge_length, body_params=posed_body.params(),
             posed_vertices=np.asarray(result.vertices, np.float32),
             rest_vertices=np.asarray(result.rest_vertices, np.float32),
             view_angle=view, appearance_seed=int(rng.integers(0, 2**31 - 1)), info=info,
             render_settings=RenderSettings(resolution=config.resolution),
         )
     raise RuntimeError(f"{category}/{index}: no acceptable drape after {config.attempts} attempts ({last_error})")
+
+
+def edge_length_for(garment: Any, target_vertices: int, current: float) -> float:
+    """Edge length that gives about ``target_vertices`` for this garment's fabric area.
+
+    A mesh of near-equilateral triangles with edge ``e`` over area ``A`` has about
+    ``A / (0.866 e^2)`` vertices; the result is rounded to 0.5 mm (so it is stable) and clipped to
+    [1 cm, 4 cm].
+    """
+    area = float(garment.rest_face_areas().sum())
+    vertices = max(int(garment.num_vertices), 1)
+    # calibrate the constant on the mesh we have rather than trusting the ideal one
+    k = vertices * current**2 / max(area, 1e-9)
+    e = math.sqrt(k * area / target_vertices)
+    return float(min(max(round(e * 2000) / 2000, 0.01), 0.04))
 
 
 def _worker_init() -> None:
@@ -224,4 +248,5 @@ def run_batch(config: SynthConfig, progress: bool = True) -> dict:
 def fixture_config(out_dir: str | os.PathLike, categories: Sequence[str] = CATEGORIES) -> SynthConfig:
     """Settings of the tiny test fixture: one sample per category, low-res body, short motion."""
     return SynthConfig(out_dir=str(out_dir), categories=list(categories), count=1, resolution=64,
-                       edge_length=0.03, body_resolution="low", motion_frames=30, min_frame=10)
+                       edge_length=0.03, target_vertices=0, body_resolution="low", motion_frames=30,
+                       min_frame=10)

@@ -1,0 +1,181 @@
+"""Reverse-diffusion samplers with an optional guidance callback.
+
+The update rules are diffusers' ``DDPMScheduler.step`` (ancestral, Ho et al.) and
+``DDIMScheduler.step`` (Song et al., ``eta`` interpolates between deterministic DDIM, 0, and DDPM-like
+noise, 1). The loop is ours because manifold guidance (Eq. guided_loss) needs, at each step, the
+network's ``eps`` *with its graph* and a correction of ``x_{t-1}``:
+
+    x_{t-1} <- step(eps_theta(x_t, t), x_t) - guidance(x_t, t, eps, alpha_bar_t)
+
+where the guidance callback returns ``rho * grad_{x_t} L`` (see :mod:`dmap.diffusion.guidance`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal, Protocol, runtime_checkable
+
+import torch
+from torch import nn
+
+from dmap.diffusion.schedule import NoiseSchedule
+
+__all__ = ["SamplerConfig", "Guidance", "sample", "predict_regression"]
+
+
+@dataclass
+class SamplerConfig:
+    """Reverse-process settings.
+
+    Attributes:
+        kind: ``"ddpm"`` (ancestral sampling) or ``"ddim"``.
+        num_steps: Network evaluations (1000 = every training step for DDPM; 10-100 for DDIM).
+        eta: DDIM stochasticity (0 = deterministic); ignored by DDPM. The authors' code used 0.5.
+        timestep_spacing: diffusers' spacing of the sub-sampled timesteps; ``"trailing"`` starts at
+            ``t = T - 1`` (recommended for few steps), ``"leading"`` is diffusers' default.
+    """
+
+    kind: Literal["ddpm", "ddim"] = "ddim"
+    num_steps: int = 50
+    eta: float = 0.0
+    timestep_spacing: Literal["trailing", "leading", "linspace"] = "trailing"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("ddpm", "ddim"):
+            raise ValueError(f"SamplerConfig: kind {self.kind!r} not in ['ddim', 'ddpm']")
+        if self.num_steps < 1:
+            raise ValueError("SamplerConfig: num_steps must be >= 1")
+
+    def to_dict(self) -> dict:
+        """JSON-ready dictionary."""
+        return dataclasses.asdict(self)
+
+
+@runtime_checkable
+class Guidance(Protocol):
+    """A guidance term for :func:`sample`.
+
+    Attributes:
+        requires_model_grad: If true, the sampler evaluates the network with autograd enabled and
+            ``x_t.requires_grad``, so the callback can differentiate through ``eps_theta(x_t)``.
+    """
+
+    requires_model_grad: bool
+
+    def __call__(self, x_t: torch.Tensor, t: int, eps: torch.Tensor,
+                 alpha_bar_t: torch.Tensor) -> torch.Tensor:
+        """Correction to subtract from ``x_{t-1}``.
+
+        Args:
+            x_t: Current sample ``(B, C, H, W)`` (a leaf requiring grad when ``requires_model_grad``).
+            t: Current timestep.
+            eps: Network prediction ``(B, C, H, W)`` (attached to ``x_t``'s graph when
+                ``requires_model_grad``).
+            alpha_bar_t: ``alpha_bar_t`` as a 0-d tensor of ``x_t``'s dtype and device.
+
+        Returns:
+            ``rho * grad_{x_t} L`` shaped like ``x_t`` (detached).
+        """
+        ...
+
+
+def _eval_model(model: nn.Module, x: torch.Tensor, t: int, cond, category, with_grad: bool):
+    if with_grad:
+        x = x.detach().requires_grad_(True)
+        with torch.enable_grad():
+            eps = model(x, t, cond, category)
+        return x, eps
+    with torch.no_grad():
+        return x, model(x, t, cond, category)
+
+
+def sample(
+    model: nn.Module,
+    shape: tuple[int, int, int, int] | None = None,
+    *,
+    schedule: NoiseSchedule | None = None,
+    sampler: SamplerConfig | None = None,
+    cond: torch.Tensor | None = None,
+    category: torch.Tensor | int | None = None,
+    guidance: Guidance | None = None,
+    generator: torch.Generator | None = None,
+    x_T: torch.Tensor | None = None,
+    progress: bool = False,
+) -> torch.Tensor:
+    """Draw samples ``x_0`` from ``model`` by reverse diffusion.
+
+    Args:
+        model: ``model(x_t, t, cond, category) -> eps`` (a :class:`~dmap.diffusion.unet.DenoiserModel`).
+        shape: ``(B, C, H, W)`` of the sample; defaults to ``x_T.shape``, or to
+            ``(cond.shape[0], model.config.in_channels, *cond.shape[2:])`` for a conditional model.
+        schedule: The training noise schedule (default: 1000 linear steps).
+        sampler: Sampler settings (default: DDIM, 50 steps, eta 0).
+        cond: Conditions ``(B, Cc, H, W)`` concatenated with ``x_t`` by the model, or ``None``.
+        category: Garment category, an int or a ``(B,)`` long tensor, for class-conditioned models.
+        guidance: Optional guidance callback (see :class:`Guidance`).
+        generator: Random generator for the initial noise and the stochastic steps.
+        x_T: Initial noise ``(B, C, H, W)``; drawn from ``generator`` when ``None``.
+        progress: Show a tqdm bar.
+
+    Returns:
+        The final sample ``x_0`` ``(B, C, H, W)``, detached, in the network's normalised space.
+    """
+    from tqdm.auto import tqdm
+
+    schedule = schedule or NoiseSchedule()
+    sampler = sampler or SamplerConfig()
+    param = next(model.parameters())
+    device, dtype = param.device, param.dtype
+    if x_T is None:
+        if shape is None:
+            if cond is None:
+                raise ValueError("sample: give shape, x_T or cond")
+            shape = (cond.shape[0], model.config.in_channels, *cond.shape[2:])
+        x_T = torch.randn(shape, generator=generator, device=generator.device if generator else device,
+                          dtype=dtype)
+    x = x_T.to(device=device, dtype=dtype)
+    if cond is not None:
+        cond = cond.to(device=device, dtype=dtype)
+
+    scheduler = schedule.make_scheduler(sampler.kind, timestep_spacing=sampler.timestep_spacing)
+    scheduler.set_timesteps(min(sampler.num_steps, schedule.num_train_timesteps))
+    step_kwargs = {"eta": sampler.eta} if sampler.kind == "ddim" else {}
+    with_grad = guidance is not None and guidance.requires_model_grad
+    was_training = model.training
+    model.eval()
+    try:
+        for t in tqdm(scheduler.timesteps.tolist(), disable=not progress, desc=f"{sampler.kind} sampling",
+                      leave=False):
+            x_t, eps = _eval_model(model, x, t, cond, category, with_grad)
+            # diffusers draws the step noise on the generator's device: keep it there and move after.
+            out = scheduler.step(eps.detach(), t, x_t.detach(), generator=generator, **step_kwargs)
+            x_prev = out.prev_sample
+            if guidance is not None:
+                ab = schedule.alpha_bar(t).to(device=device, dtype=dtype)
+                x_prev = x_prev - guidance(x_t, t, eps, ab)
+            x = x_prev.detach()
+    finally:
+        model.train(was_training)
+    return x
+
+
+@torch.no_grad()
+def predict_regression(model: nn.Module, cond: torch.Tensor,
+                       category: torch.Tensor | int | None = None) -> torch.Tensor:
+    """Single pass of a regression model (``in_channels == 0``): ``x_0 = f(cond)``.
+
+    Args:
+        model: A :class:`~dmap.diffusion.unet.DenoiserModel` trained with ``objective="regression"``.
+        cond: Conditions ``(B, Cc, H, W)``.
+        category: Garment category for class-conditioned models.
+
+    Returns:
+        Prediction ``(B, out_channels, H, W)``.
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        return model(None, 0, cond, category)
+    finally:
+        model.train(was_training)

@@ -1,0 +1,323 @@
+"""Training loop for the denoising networks (DISP prior, back-normal and mapping models).
+
+Objectives:
+
+* ``"epsilon"``: the DDPM loss ``E ||eps - eps_theta(sqrt(ab_t) x_0 + sqrt(1 - ab_t) eps, cond, t)||^2``
+  (paper Sec. 3.2 and the mapping-model loss of Sec. 4.2);
+* ``"regression"``: a single-pass model ``x_0 = f(cond)`` (``UNetConfig.in_channels = 0``), trained by
+  MSE on ``x_0``: it converges in far fewer steps and is the first variant for the conditional stages
+  (``DESIGN.md`` section 7).
+
+The dataset yields dicts ``{"x0": (C, H, W), "cond": (Cc, H, W) optional, "category": int optional,
+"loss_mask": (1 or C, H, W) optional}``; ``loss_mask`` weights the per-pixel squared error.
+
+Layout of ``out_dir``::
+
+    checkpoint/config.json        UNetConfig + metadata (objective, schedule, train config, user extras)
+    checkpoint/model.safetensors  weights
+    checkpoint/ema.safetensors    EMA weights (if enabled)
+    checkpoint/optimizer.pt       AdamW state (torch.save; loaded with weights_only=True)
+    checkpoint/state.json         {"step": ...}
+    loss.jsonl                    one JSON object per logged step
+
+``load_denoiser(out_dir / "checkpoint", weights_file="ema.safetensors")`` gives the model to sample with.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+
+from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
+from dmap.diffusion.unet import (CONFIG_FILE, WEIGHTS_FILE, DenoiserModel, UNetConfig,
+                                 load_state_dict_checked, save_denoiser)
+
+__all__ = ["TrainConfig", "TrainResult", "train_diffusion", "EMA_FILE", "CHECKPOINT_DIR"]
+
+CHECKPOINT_DIR = "checkpoint"
+EMA_FILE = "ema.safetensors"
+OPTIMIZER_FILE = "optimizer.pt"
+STATE_FILE = "state.json"
+LOG_FILE = "loss.jsonl"
+
+
+@dataclass
+class TrainConfig:
+    """Training settings.
+
+    Attributes:
+        steps: Total optimiser steps (a resumed run continues up to this number).
+        batch_size: Samples per step.
+        lr: Peak AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        betas: AdamW betas.
+        warmup_steps: Linear learning-rate warm-up.
+        grad_clip: Max gradient norm (``None`` = no clipping).
+        ema_decay: EMA decay of the weights (``None`` = no EMA); warmed up as
+            ``min(decay, (1 + step) / (10 + step))``.
+        objective: ``"epsilon"`` or ``"regression"``.
+        schedule: Noise schedule (``objective="epsilon"`` only).
+        checkpoint_every: Steps between checkpoints (one is always written at the end).
+        log_every: Steps between JSONL log lines (mean loss since the last line).
+        seed: Seed of initialisation, data order, timesteps and noise.
+        num_workers: DataLoader workers.
+        device: ``"auto"`` (CUDA if available), ``"cpu"``, ``"cuda"``, ...
+        progress: Show a tqdm bar.
+    """
+
+    steps: int = 10_000
+    batch_size: int = 16
+    lr: float = 2e-4
+    weight_decay: float = 1e-2
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_steps: int = 100
+    grad_clip: float | None = 1.0
+    ema_decay: float | None = 0.999
+    objective: Literal["epsilon", "regression"] = "epsilon"
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    checkpoint_every: int = 500
+    log_every: int = 10
+    seed: int = 0
+    num_workers: int = 0
+    device: str = "auto"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if isinstance(self.schedule, dict):
+            self.schedule = ScheduleConfig(**self.schedule)
+        if self.objective not in ("epsilon", "regression"):
+            raise ValueError(f"TrainConfig: objective {self.objective!r} not in ['epsilon', 'regression']")
+        if self.steps < 0 or self.batch_size < 1:
+            raise ValueError("TrainConfig: steps must be >= 0 and batch_size >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train_diffusion` returns.
+
+    Attributes:
+        model: The trained network (raw weights), in eval mode.
+        ema_model: The EMA network, or ``None`` without EMA. Sample with this one when present.
+        step: Steps done in total.
+        checkpoint_dir: Where the last checkpoint is.
+    """
+
+    model: DenoiserModel
+    ema_model: DenoiserModel | None
+    step: int
+    checkpoint_dir: Path
+
+
+def _resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _batches(dataset: Dataset, cfg: TrainConfig, start_epoch: int) -> Iterator[dict[str, torch.Tensor]]:
+    epoch = start_epoch
+    drop_last = len(dataset) >= cfg.batch_size  # type: ignore[arg-type]
+    while True:
+        gen = torch.Generator().manual_seed(cfg.seed * 7919 + epoch)
+        loader = DataLoader(dataset, batch_size=cfg.batch_size, shuffle=True, generator=gen,
+                            drop_last=drop_last, num_workers=cfg.num_workers)
+        for batch in loader:
+            yield batch
+        epoch += 1
+
+
+@torch.no_grad()
+def _ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
+    for e, p in zip(ema.state_dict().values(), model.state_dict().values()):
+        if e.dtype.is_floating_point:
+            e.lerp_(p, 1.0 - decay)
+        else:
+            e.copy_(p)
+
+
+def _loss(model: DenoiserModel, batch: dict[str, torch.Tensor], cfg: TrainConfig,
+          schedule: NoiseSchedule | None, gen: torch.Generator, device: torch.device) -> torch.Tensor:
+    x0 = batch["x0"].to(device, torch.float32)
+    cond = batch.get("cond")
+    cond = None if cond is None else cond.to(device, torch.float32)
+    category = batch.get("category") if model.config.num_class_embeds is not None else None
+    if model.config.num_class_embeds is not None and category is None:
+        raise ValueError("train_diffusion: the model has a class embedding but the batch has no 'category'")
+    if category is not None:
+        category = torch.as_tensor(category).to(device, torch.long)
+    if cfg.objective == "epsilon":
+        bsz = x0.shape[0]
+        t = torch.randint(0, schedule.num_train_timesteps, (bsz,), generator=gen).to(device)
+        eps = torch.randn(x0.shape, generator=gen).to(device)
+        x_t = schedule.q_sample(x0, t, eps)
+        pred, target = model(x_t, t, cond, category), eps
+    else:
+        pred, target = model(None, torch.zeros(x0.shape[0], dtype=torch.long, device=device),
+                             cond, category), x0
+    err = (pred - target).square()
+    weight = batch.get("loss_mask")
+    if weight is None:
+        return err.mean()
+    weight = weight.to(device, torch.float32).expand_as(err)
+    return (err * weight).sum() / weight.sum().clamp_min(1.0)
+
+
+def _write_checkpoint(out_dir: Path, model: DenoiserModel, ema: DenoiserModel | None,
+                      optimizer: torch.optim.Optimizer, step: int, metadata: dict[str, Any]) -> Path:
+    final = out_dir / CHECKPOINT_DIR
+    tmp = out_dir / (CHECKPOINT_DIR + ".tmp")
+    old = out_dir / (CHECKPOINT_DIR + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    save_denoiser(model, tmp, metadata=metadata)
+    if ema is not None:
+        from safetensors.torch import save_file
+
+        save_file({k: v.detach().cpu().contiguous() for k, v in ema.state_dict().items()},
+                  str(tmp / EMA_FILE))
+    torch.save(optimizer.state_dict(), tmp / OPTIMIZER_FILE)
+    (tmp / STATE_FILE).write_text(json.dumps({"step": step}))
+    shutil.rmtree(old, ignore_errors=True)
+    if final.exists():
+        final.rename(old)
+    tmp.rename(final)
+    shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("step", 0) <= step:
+                keep.append(line)
+        except json.JSONDecodeError:
+            continue
+    path.write_text("".join(k + "\n" for k in keep))
+
+
+def train_diffusion(
+    dataset: Dataset,
+    unet_config: UNetConfig,
+    train_config: TrainConfig | None = None,
+    out_dir: str | Path = "outputs/diffusion",
+    resume: bool = True,
+    metadata: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train (or resume training) a denoising network.
+
+    Args:
+        dataset: Map-style dataset of dicts (see the module docstring).
+        unet_config: Network settings; a regression model needs ``in_channels == 0`` and conditions.
+        train_config: Training settings (defaults: :class:`TrainConfig`).
+        out_dir: Output directory (checkpoint and loss log).
+        resume: Continue from ``out_dir/checkpoint`` if it exists (the saved ``UNetConfig`` must
+            equal ``unet_config``); otherwise start afresh (an old log is overwritten).
+        metadata: JSON-serialisable extras stored with the checkpoint (e.g. ``UVNormaliser.to_dict()``).
+
+    Returns:
+        A :class:`TrainResult`.
+    """
+    from tqdm.auto import tqdm
+
+    cfg = train_config or TrainConfig()
+    if cfg.objective == "regression" and unet_config.in_channels != 0:
+        raise ValueError("train_diffusion: objective='regression' needs UNetConfig.in_channels == 0 "
+                         "(the model sees only the conditions)")
+    if cfg.objective == "epsilon" and unet_config.in_channels != unet_config.out_channels:
+        raise ValueError("train_diffusion: objective='epsilon' needs in_channels == out_channels")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    device = _resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    model = DenoiserModel(unet_config).to(device)
+    ema = copy.deepcopy(model).requires_grad_(False) if cfg.ema_decay is not None else None
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas),
+                                  weight_decay=cfg.weight_decay)
+    schedule = NoiseSchedule(cfg.schedule) if cfg.objective == "epsilon" else None
+    meta = {"objective": cfg.objective, "schedule": cfg.schedule.to_dict(), "train": cfg.to_dict(),
+            **(metadata or {})}
+
+    step = 0
+    ckpt = out_dir / CHECKPOINT_DIR
+    log_path = out_dir / LOG_FILE
+    if resume and (ckpt / STATE_FILE).is_file():
+        saved = json.loads((ckpt / CONFIG_FILE).read_text())["unet"]
+        if UNetConfig.from_dict(saved) != unet_config:
+            raise ValueError(f"{ckpt / CONFIG_FILE}: saved UNetConfig differs from the requested one; "
+                             "use another out_dir or resume=False")
+        load_state_dict_checked(model, ckpt / WEIGHTS_FILE)
+        if ema is not None:
+            if (ckpt / EMA_FILE).is_file():
+                load_state_dict_checked(ema, ckpt / EMA_FILE)
+            else:
+                ema.load_state_dict(model.state_dict())
+        optimizer.load_state_dict(torch.load(ckpt / OPTIMIZER_FILE, map_location=device,
+                                             weights_only=True))
+        step = int(json.loads((ckpt / STATE_FILE).read_text())["step"])
+        _truncate_log(log_path, step)
+    elif log_path.exists():
+        log_path.unlink()
+
+    n = len(dataset)  # type: ignore[arg-type]
+    per_epoch = max(n // cfg.batch_size, 1) if n >= cfg.batch_size else 1
+    batches = _batches(dataset, cfg, start_epoch=step // per_epoch)
+    for _ in range(step % per_epoch):  # replay the position inside the current epoch
+        next(batches)
+
+    model.train()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc=f"train {cfg.objective}")
+    running, count, t0 = 0.0, 0, time.perf_counter()
+    with log_path.open("a") as log:
+        while step < cfg.steps:
+            batch = next(batches)
+            gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+            lr = cfg.lr * min(1.0, (step + 1) / max(cfg.warmup_steps, 1))
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            loss = _loss(model, batch, cfg, schedule, gen, device)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"train_diffusion: non-finite loss at step {step}")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = (torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                         if cfg.grad_clip is not None else torch.tensor(float("nan")))
+            optimizer.step()
+            step += 1
+            if ema is not None:
+                _ema_update(ema, model, min(cfg.ema_decay, (1 + step) / (10 + step)))
+            running += loss.item()
+            count += 1
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                mean = running / count
+                bar.set_postfix(loss=f"{mean:.4f}")
+                log.write(json.dumps({"step": step, "loss": mean, "lr": lr,
+                                      "grad_norm": float(grad_norm),
+                                      "time_s": round(time.perf_counter() - t0, 3)}) + "\n")
+                log.flush()
+                running, count = 0.0, 0
+            if step % cfg.checkpoint_every == 0 and step < cfg.steps:
+                _write_checkpoint(out_dir, model, ema, optimizer, step, meta)
+    bar.close()
+    ckpt = _write_checkpoint(out_dir, model, ema, optimizer, step, meta)
+    model.eval()
+    if ema is not None:
+        ema.eval()
+    return TrainResult(model=model, ema_model=ema, step=step, checkpoint_dir=ckpt)
