@@ -31,6 +31,7 @@ STAGES: tuple[str, ...] = tuple(STAGE_PROTOCOLS)
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "dmap_plugins.oracle",
     "dmap_plugins.core",
+    "dmap_plugins.assets",
 )
 """Built-in plugin modules. They are registered through the entry-point group; this tuple is the
 fallback for a source tree that is not installed."""

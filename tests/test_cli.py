@@ -68,15 +68,20 @@ def test_unreadable_image_one_line_no_output(tmp_path, cli_env):
 
 
 @pytest.fixture(scope="module")
-def example_plugin_site(tmp_path_factory, repo_root=None):
+def example_plugin_site(tmp_path_factory):
     """Install the example plugin distribution into a private folder (not into the venv)."""
     from pathlib import Path
 
+    import shutil
+
     repo = Path(__file__).resolve().parents[1]
     site = tmp_path_factory.mktemp("site")
+    src = tmp_path_factory.mktemp("plugin") / "dmap-example-plugin"  # a copy: builds write next to sources
+    shutil.copytree(repo / "examples" / "dmap-example-plugin", src,
+                    ignore=shutil.ignore_patterns("*.egg-info", "build", "__pycache__"))
     out = subprocess.run(
         [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(site),
-         str(repo / "examples" / "dmap-example-plugin")],
+         str(src)],
         capture_output=True, text=True, timeout=300,
     )
     assert out.returncode == 0, out.stderr

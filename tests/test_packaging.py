@@ -33,9 +33,18 @@ def test_torch_requirement_admits_the_cpu_build():
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory):
+    # build from a copy: setuptools writes build/ and *.egg-info next to the sources
+    import shutil
+
+    src = tmp_path_factory.mktemp("src")
+    ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "build")
+    for name in ("dmap", "plugins", "conf"):
+        shutil.copytree(REPO / name, src / name, ignore=ignore)
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(REPO / name, src / name)
     out = tmp_path_factory.mktemp("wheel")
     run = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
-                          "-w", str(out), str(REPO)], capture_output=True, text=True, timeout=300)
+                          "-w", str(out), str(src)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     return next(out.glob("dmap-*.whl"))
 
