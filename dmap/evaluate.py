@@ -1,0 +1,85 @@
+"""Evaluation of a reconstruction configuration over synthetic samples.
+
+For every sample of a dataset split the pipeline (built from the same configs as
+``dmap-reconstruct``) reconstructs the garment, and the result is compared with the sample's
+ground truth: Chamfer distance in cm (``dmap.metrics.chamfer_distance_cm``, 10k area-uniform
+samples per surface, symmetric mean of L2 distances), silhouette IoU of the rendered
+reconstruction against the rendered ground truth, and normal consistency. Per category the
+median of each metric is reported, as in the paper's tables.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+METRICS = ("chamfer_cm", "iou", "normal_consistency")
+
+
+@dataclass(frozen=True)
+class SampleResult:
+    """Metrics of one sample."""
+
+    category: str
+    index: int
+    metrics: dict
+    seconds: float
+
+
+def evaluate_pipeline(pipeline: Any, samples: Sequence[Any], log: Callable[[str], None] | None = None) -> list[SampleResult]:
+    """Reconstruct every sample with ``pipeline`` and score it against its ground truth."""
+    out = []
+    for sample in samples:
+        t0 = time.perf_counter()
+        result = pipeline.run(sample.to_input())
+        metrics = sample.evaluate(result)
+        out.append(SampleResult(sample.category, sample.index, metrics, time.perf_counter() - t0))
+        if log:
+            log(f"{sample.category}/{sample.index:06d}: " + ", ".join(f"{k}={v:.4f}" for k, v in metrics.items()))
+    return out
+
+
+def summarise(results: Sequence[SampleResult]) -> dict[str, dict[str, float]]:
+    """Per-category (and overall) medians of each metric, with the sample count."""
+    groups: dict[str, list[SampleResult]] = {}
+    for r in results:
+        groups.setdefault(r.category, []).append(r)
+    groups["all"] = list(results)
+    table = {}
+    for cat, rs in groups.items():
+        row = {m: float(statistics.median(r.metrics[m] for r in rs)) for m in METRICS}
+        row["n"] = len(rs)
+        row["seconds"] = float(statistics.median(r.seconds for r in rs))
+        table[cat] = row
+    return table
+
+
+def markdown_table(table: dict[str, dict[str, float]], title: str) -> str:
+    """The summary as a Markdown table (CD in cm, IoU in %, NC)."""
+    lines = [f"### {title}", "", "| category | n | CD (cm) | IoU (%) | NC | s/sample |", "|---|---|---|---|---|---|"]
+    order = [c for c in ("skirt", "trousers", "shirt", "open_shirt") if c in table] + ["all"]
+    for cat in order:
+        r = table[cat]
+        lines.append(f"| {cat} | {r['n']} | {r['chamfer_cm']:.2f} | {100 * r['iou']:.2f} | "
+                     f"{r['normal_consistency']:.3f} | {r['seconds']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_results(results: Sequence[SampleResult], out_dir: str | Path, title: str, config: dict) -> Path:
+    """Write ``results.json`` (per sample + summary + config) and ``results.md`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = summarise(results)
+    payload = {
+        "title": title,
+        "config": config,
+        "summary": table,
+        "samples": [{"category": r.category, "index": r.index, "seconds": r.seconds, **r.metrics} for r in results],
+    }
+    (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
+    (out / "results.md").write_text(markdown_table(table, title))
+    return out
