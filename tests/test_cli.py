@@ -99,6 +99,15 @@ def test_third_party_plugin_listed_and_selectable(example_plugin_site, cli_env, 
               env, cwd=tmp_path)
     assert cfg.returncode == 0, cfg.stderr
     assert "name: color_key" in cfg.stdout and "threshold: 0.3" in cfg.stdout
+    # and the main job runs with it (the other stages are oracles on a synthetic sample)
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parent / "fixtures" / "synth" / "skirt" / "000000.npz"
+    out_dir = tmp_path / "out"
+    full = run([script("dmap-reconstruct"), "segmenter=color_key", "segmenter.threshold=0.3", f"input={sample}",
+                f"output_dir={out_dir}", f"hydra.run.dir={tmp_path / 'run'}"], env, cwd=tmp_path, timeout=300)
+    assert full.returncode == 0, full.stderr[-2000:]
+    assert (out_dir / "summary.json").is_file() and "color_key" in (out_dir / "config.yaml").read_text()
     # with autoload disabled the third-party name is unknown, and says so
     env["DMAP_DISABLE_PLUGIN_AUTOLOAD"] = "1"
     off = run([script("dmap-reconstruct"), "segmenter=color_key"], env, cwd=tmp_path)
