@@ -32,6 +32,8 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "dmap_plugins.oracle",
     "dmap_plugins.core",
     "dmap_plugins.assets",
+    "dmap_plugins.disp",
+    "dmap_plugins.baselines",
 )
 """Built-in plugin modules. They are registered through the entry-point group; this tuple is the
 fallback for a source tree that is not installed."""

@@ -33,7 +33,13 @@ def test_every_option_composes_and_builds(stage, name):
     cfg = compose("reconstruct", overrides, REGISTRY)
     assert cfg[stage].name == name
     if not any(d == "???" for _, _, d in component.config_fields()):
-        pipeline = _build(cfg)
+        from dmap.errors import ModelFileError
+
+        try:
+            pipeline = _build(cfg)
+        except ModelFileError as exc:  # a network stage whose weights are not shipped (yet)
+            assert "\n" not in str(exc) and ("train" in str(exc) or "weights" in str(exc)), exc
+            return
         assert set(pipeline.stages) == set(STAGES)
 
 

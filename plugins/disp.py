@@ -1,0 +1,430 @@
+"""The ``disp`` garment prior: ISP + a UV-map diffusion prior, fitted by manifold guidance.
+
+DISP (paper Sec. 3) is the Implicit Sewing Pattern model (rest garment) together with a diffusion
+model ``epsilon_theta`` over UV position maps (posed garment). Fitting it to the partial UV map
+``U~`` and mask ``M~`` back-projected from the image (Sec. 4.3.1-2) takes four steps:
+
+1. **latent fit** -- Eq. (z): the ISP latent ``z*`` whose panels cover ``M~`` tightly; its SDF on the
+   UV-map cells gives the complete panel mask ``M`` (``dmap.isp.fit.fit_latent_to_mask``);
+2. **rest mesh** -- ``G_rest``: the regular UV grid clipped by the SDF of ``z*``, sewn by the label
+   field and lifted to 3D by the atlas ``A_Phi`` (``dmap.isp.meshing.rest_garment_from_latent``);
+3. **UV completion** -- ``U^``: reverse diffusion of ``epsilon_theta`` steered towards ``U~`` (on
+   ``M~``) and ``M`` by the guidance of Eqs. (guided_loss, guidance)
+   (``dmap.diffusion.guidance.complete_uv_map``);
+4. **posed mesh** -- ``G``: every vertex of ``G_rest`` reads ``U^`` at its pattern point, seams averaged
+   (``dmap.geometry.garment.posed_mesh_from_uv_map``).
+
+Weights come as one bundle folder (``dmap.weights``; sha256-checked before anything is read)::
+
+    manifest.json
+    isp.safetensors, isp.json          ISP (dmap.isp.networks.save_isp), covering >= 1 category;
+                                       or isp/<category>.safetensors + .json, one per category
+    prior/model.safetensors            the UV prior (dmap.diffusion.unet.save_denoiser)
+    prior/config.json                  its UNetConfig + metadata ("schedule", "normaliser", ...)
+    prior/normaliser.json              optional; read before the metadata: either the
+                                       UVNormaliser dict or {"normaliser": ..., "uv_resolution": R,
+                                       "schedule": ...}
+
+The UV resolution ``R`` of the bundle is ``uv_resolution`` (or ``resolution``) of
+``prior/normaliser.json``, else of the prior's metadata, else the height of the UNet's
+``sample_size`` ``(R, 2R)``.
+
+This module stays cheap to import: torch and the model code are imported when the stage is built.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from dmap.errors import ConfigError, InputError, ModelFileError, NumericalError
+from dmap.hookspecs import hookimpl
+
+__all__ = ["DISPConfig", "DISPPrior", "DISPWeights", "load_disp_weights"]
+
+_SAMPLERS = ("ddim", "ddpm")
+_GUIDANCE = ("exact", "jacobian_free")
+_OUTPUT_MASKS = ("panel", "intersect", "predicted")
+_INITS = ("mean", "iou", "objective")
+_DEVICES = ("auto", "cpu", "cuda")
+STEP_NAMES = ("latent_fit", "rest_mesh", "uv_completion", "posed_mesh")
+"""Keys of :attr:`DISPPrior.timings`, the four steps of the module docstring."""
+
+
+@dataclass
+class DISPConfig:
+    """Settings of the DISP prior.
+
+    Attributes:
+        weights: the weight bundle: a folder or an asset URI (``builtin://weights/disp-v1`` is
+            resolved to ``plugins/assets/weights/disp-v1`` by the assets plugin).
+        uv_resolution: ``R`` the inputs must have; must equal the bundle's. 0 accepts the bundle's.
+        iterations: Adam iterations of the Eq. (z) latent fit.
+        lr: Adam learning rate of the latent fit.
+        lambda_area: weight of the area term of Eq. (z) (per cell, relative to the hinge).
+        lambda_z: weight of ``||z||_2`` in Eq. (z).
+        init: start of the latent fit: ``"mean"`` (mean training latent), ``"iou"`` or
+            ``"objective"`` (best training latent by mask IoU / by Eq. (z)).
+        grid_resolution: cells per side of the UV grid that is clipped into ``G_rest``.
+        sampler: ``"ddim"`` or ``"ddpm"``.
+        steps: sampler steps (network evaluations).
+        eta: DDIM stochasticity (0 = deterministic).
+        guidance_mode: ``"exact"`` (through the UNet, as in the paper) or ``"jacobian_free"``
+            (``eps`` held constant: no backward pass, about half the cost per step).
+        rho: guidance step size; 0 = automatic (``dmap.diffusion.guidance.default_rho``:
+            ``2.5 |M~| / steps``).
+        normalise_step: DPS step rule ``rho / L``.
+        output_mask: mask of ``U^``: ``"panel"`` (default) = ISP's ``M``, so ``U^`` has a position in
+            every cell of the recovered pattern and each vertex of ``G_rest`` (whose pattern is ``M``)
+            reads its own cell; ``"predicted"`` (the prior's own mask channel) or ``"intersect"``
+            leave holes wherever the prior's mask disagrees with ``M``, and the vertices there
+            would fall back to the nearest filled cell, flattening the garment.
+        seed: seed of the sampler's noise.
+        device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
+        threads: torch CPU threads (0 = leave torch's setting).
+    """
+
+    name: str = "disp"
+    weights: str = "builtin://weights/disp-v1"
+    uv_resolution: int = 0
+    iterations: int = 300
+    lr: float = 5e-3
+    lambda_area: float = 0.02
+    lambda_z: float = 1e-3
+    init: str = "mean"
+    grid_resolution: int = 64
+    sampler: str = "ddim"
+    steps: int = 50
+    eta: float = 0.0
+    guidance_mode: str = "exact"
+    rho: float = 0.0
+    normalise_step: bool = False
+    output_mask: str = "panel"
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 0
+
+
+def _get(cfg: Any, key: str) -> Any:
+    return cfg[key] if isinstance(cfg, dict) else getattr(cfg, key)
+
+
+def _check_config(cfg: Any) -> None:
+    """One-line ConfigError for an invalid setting."""
+    for key, choices in (("sampler", _SAMPLERS), ("guidance_mode", _GUIDANCE),
+                         ("output_mask", _OUTPUT_MASKS), ("init", _INITS), ("device", _DEVICES)):
+        value = _get(cfg, key)
+        if value not in choices:
+            raise ConfigError(f"garment_prior.{key}={value!r} is not one of {', '.join(choices)}")
+    for key, low in (("iterations", 0), ("steps", 1), ("grid_resolution", 4), ("threads", 0),
+                     ("uv_resolution", 0)):
+        if int(_get(cfg, key)) < low:
+            raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= {low}")
+    for key in ("lr", "lambda_area", "lambda_z", "rho", "eta"):
+        if not float(_get(cfg, key)) >= 0:
+            raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= 0")
+
+
+def _missing_weights(location: str) -> ModelFileError:
+    return ModelFileError(f"no DISP weights at {location}: train them with dmap-train (docs/training.md) "
+                          "or set garment_prior.weights=<folder>")
+
+
+@dataclass
+class DISPWeights:
+    """The loaded networks of a DISP bundle.
+
+    Attributes:
+        root: the bundle folder.
+        isp: category -> ISP model (``dmap.isp.networks.ISPModel``, eval mode); one model may serve
+            several categories.
+        prior: the UV prior (``dmap.diffusion.unet.DenoiserModel``, eval mode).
+        normaliser: the prior's ``UVNormaliser``.
+        schedule: the prior's ``NoiseSchedule``.
+        resolution: ``R`` of the UV maps the prior was trained on.
+        categories: categories the bundle covers (ISP, prior and normaliser all know them).
+    """
+
+    root: Any
+    isp: dict
+    prior: Any
+    normaliser: Any
+    schedule: Any
+    resolution: int
+    categories: tuple[str, ...]
+
+
+def _read_json(path) -> Any:
+    import json
+
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ModelFileError(f"{path}: not readable JSON ({exc})") from None
+
+
+def load_disp_weights(location: str, device: str = "cpu") -> DISPWeights:
+    """Open, verify and load a DISP bundle (layout in the module docstring).
+
+    Args:
+        location: a folder or an asset URI.
+        device: torch device for the networks.
+
+    Returns:
+        The loaded weights.
+
+    Raises:
+        ModelFileError: no bundle there (one line pointing to dmap-train), a checksum mismatch, a
+            file missing or not matching its config.
+    """
+    from pathlib import Path
+
+    from dmap.weights import MANIFEST, open_bundle
+
+    text = str(location)
+    if "://" in text:
+        from dmap.registry import resolve_asset
+
+        try:
+            text = resolve_asset(text)
+        except ConfigError:
+            raise _missing_weights(location) from None
+    root = Path(text)
+    if not (root / MANIFEST).is_file():
+        raise _missing_weights(location if "://" in str(location) else root)
+    bundle = open_bundle(root)  # verifies every sha256 before anything is loaded
+
+    import torch
+
+    from dmap.diffusion.guidance import UVNormaliser
+    from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
+    from dmap.diffusion.unet import load_denoiser
+    from dmap.isp.networks import load_isp
+    from dmap.types import CATEGORIES
+
+    # ISP: one file for all its categories, or one per category.
+    isp: dict = {}
+    files = sorted(bundle.manifest.get("files", {}))
+    isp_files = (["isp.safetensors"] if "isp.safetensors" in files else
+                 [f for f in files if f.startswith("isp/") and f.endswith(".safetensors")])
+    if not isp_files:
+        raise ModelFileError(f"{root}: the bundle has no ISP model (isp.safetensors + isp.json)")
+    for name in isp_files:
+        cfg_name = name[: -len(".safetensors")] + ".json"
+        if not bundle.has(cfg_name):
+            raise ModelFileError(f"{root}: {name} has no {cfg_name} listed in the manifest")
+        try:
+            model = load_isp(bundle.path(name), map_location=device)
+        except ModelFileError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - an untrusted file: report it in one line
+            raise ModelFileError(f"{root / name}: cannot load the ISP model: {exc}") from None
+        for c in model.config.categories:
+            isp.setdefault(c, model)
+
+    # The UV prior and its normalisation.
+    for name in ("prior/model.safetensors", "prior/config.json"):
+        bundle.path(name)  # listed (hence verified) or a one-line error
+    try:
+        prior, meta = load_denoiser(root / "prior", map_location=device)
+    except (FileNotFoundError, ValueError, TypeError) as exc:
+        raise ModelFileError(f"{root / 'prior'}: cannot load the UV prior: {exc}") from None
+    cfg = prior.config
+    if cfg.in_channels != 4 or cfg.out_channels != 4 or cfg.cond_channels != 0:
+        raise ModelFileError(f"{root / 'prior'}: the UV prior must map 4 channels to 4 with no condition, "
+                             f"got in={cfg.in_channels}, out={cfg.out_channels}, cond={cfg.cond_channels}")
+    extra: dict = {}
+    if bundle.has("prior/normaliser.json"):
+        extra = _read_json(bundle.path("prior/normaliser.json"))
+        if not isinstance(extra, dict):
+            raise ModelFileError(f"{root}/prior/normaliser.json: expected a JSON object")
+    norm_dict = (extra if "centre" in extra else extra.get("normaliser")) or meta.get("normaliser")
+    if not isinstance(norm_dict, dict):
+        raise ModelFileError(f"{root / 'prior'}: no UV normaliser (prior/normaliser.json or the "
+                             "'normaliser' metadata of prior/config.json)")
+    try:
+        normaliser = UVNormaliser.from_dict(norm_dict)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"{root / 'prior'}: invalid UV normaliser: {exc}") from None
+    sched = extra.get("schedule", meta.get("schedule"))
+    try:
+        schedule = NoiseSchedule(ScheduleConfig.from_dict(sched) if sched else None)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(f"{root / 'prior'}: invalid noise schedule: {exc}") from None
+    res = None
+    for src in (extra, meta):
+        for key in ("uv_resolution", "resolution"):
+            if res is None and isinstance(src.get(key), int):
+                res = int(src[key])
+    if res is None:  # sample_size is informative only: used when nothing else records R
+        height, width = (int(s) for s in cfg.sample_size)
+        if width != 2 * height:
+            raise ModelFileError(f"{root / 'prior'}: no uv_resolution recorded and the UNet sample_size "
+                                 f"{(height, width)} is not (R, 2R)")
+        res = height
+    if res % cfg.downsample_factor:
+        raise ModelFileError(f"{root / 'prior'}: UV resolution {res} is not divisible by the UNet's "
+                             f"downsampling factor {cfg.downsample_factor}")
+
+    n_norm = len(normaliser.scale)
+    n_cls = cfg.num_class_embeds
+    cats = tuple(c for c in CATEGORIES if c in isp and CATEGORIES.index(c) < n_norm
+                 and (n_cls is None or CATEGORIES.index(c) < n_cls))
+    if not cats:
+        raise ModelFileError(f"{root}: the ISP model ({sorted(isp)}) and the UV prior share no garment category")
+    for m in {id(m): m for m in isp.values()}.values():
+        m.to(device).eval()
+    prior.to(torch.device(device)).eval()
+    return DISPWeights(root, isp, prior, normaliser, schedule, res, cats)
+
+
+class DISPPrior:
+    """The DISP garment prior (protocol ``dmap.interfaces.GarmentPrior``).
+
+    Building it opens and verifies the bundle and loads both networks, so a missing or damaged
+    bundle fails before the first image.
+
+    Args:
+        config: :class:`DISPConfig` (or a mapping with its fields).
+
+    Attributes:
+        weights: the loaded :class:`DISPWeights`.
+        timings: seconds of each step of the last :meth:`fit` (keys :data:`STEP_NAMES`).
+        last_guidance: the ``DISPGuidance`` of the last fit (its ``history`` is ``L`` per step).
+    """
+
+    def __init__(self, config: Any) -> None:
+        _check_config(config)
+        self.config = config
+        import torch
+
+        dev = _get(config, "device")
+        if dev == "auto":
+            dev = "cuda" if torch.cuda.is_available() else "cpu"
+        elif dev == "cuda" and not torch.cuda.is_available():
+            raise ConfigError("garment_prior.device=cuda but torch sees no CUDA device; use device=cpu or auto")
+        self.device = dev
+        if int(_get(config, "threads")) > 0:
+            torch.set_num_threads(int(_get(config, "threads")))
+        self.weights = load_disp_weights(str(_get(config, "weights")), dev)
+        want = int(_get(config, "uv_resolution"))
+        if want and want != self.weights.resolution:
+            raise ConfigError(f"garment_prior.uv_resolution={want} but the DISP weights at "
+                              f"{self.weights.root} are for R={self.weights.resolution}; set "
+                              f"pipeline.uv_resolution={self.weights.resolution} (or other weights)")
+        self.timings: dict[str, float] = {}
+        self.last_guidance = None
+
+    # ---------------------------------------------------------------------------------- checks
+    def _check_inputs(self, partial, category: str) -> None:
+        w = self.weights
+        if partial.resolution != w.resolution:
+            raise InputError(f"the partial UV map has resolution R={partial.resolution} but the DISP weights at "
+                             f"{w.root} need R={w.resolution}; set pipeline.uv_resolution={w.resolution}")
+        if category not in w.categories:
+            raise InputError(f"the DISP weights at {w.root} do not cover category {category!r}; "
+                             f"they cover: {', '.join(w.categories)}")
+
+    # ------------------------------------------------------------------------------------ fit
+    def fit(self, partial, category: str, body):
+        """Recover z*, M, G_rest from M~ and complete U~ into U^ and G (paper Sec. 4.3.1-2).
+
+        Args:
+            partial: ``PartialUVMap``: U~ ``(2, 3, R, R)`` metres and M~ ``(2, R, R)`` bool.
+            category: garment category.
+            body: the body estimate (unused by DISP itself).
+
+        Returns:
+            ``PriorResult``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
+            ``posed = PosedGarment(G, U^ (2, 3, R, R), mask (2, R, R))``.
+
+        Raises:
+            InputError: wrong resolution or unknown category.
+            NumericalError: NaN in the latent fit or the sampler, or an empty fitted panel.
+        """
+        import numpy as np
+        import torch
+
+        from dmap._checks import to_numpy
+        from dmap.diffusion.guidance import complete_uv_map
+        from dmap.geometry.garment import posed_mesh_from_uv_map
+        from dmap.isp.fit import LatentFitConfig, fit_latent_to_mask
+        from dmap.isp.meshing import rest_garment_from_latent
+        from dmap.types import PosedGarment, PriorResult, RestGarment
+
+        self._check_inputs(partial, category)
+        cfg, w = self.config, self.weights
+        isp = w.isp[category]
+        isp_category = category if len(isp.config.categories) > 1 else None
+        partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
+        partial_uv = np.asarray(to_numpy(partial.positions), dtype=np.float32)
+        timings: dict[str, float] = {}
+
+        # 1. Eq. (z): z* and the complete panel mask M.
+        t0 = time.perf_counter()
+        fit_cfg = LatentFitConfig(lambda_area=float(_get(cfg, "lambda_area")),
+                                  lambda_z=float(_get(cfg, "lambda_z")),
+                                  iterations=int(_get(cfg, "iterations")), lr=float(_get(cfg, "lr")),
+                                  init=str(_get(cfg, "init")))
+        fitted = fit_latent_to_mask(isp, torch.as_tensor(partial_mask), isp_category, fit_cfg)
+        z = fitted.latent
+        if not bool(torch.isfinite(z).all()):
+            raise NumericalError("the DISP latent fit (Eq. z) produced NaN; lower garment_prior.lr")
+        panel_mask = np.asarray(fitted.panel_mask.cpu().numpy()).astype(bool)
+        empty = [n for p, n in ((0, "front"), (1, "back")) if not panel_mask[p].any()]
+        if empty:
+            raise NumericalError(f"the DISP latent fit left the {empty[0]} panel empty; lower "
+                                 "garment_prior.lambda_area or check the partial mask")
+        timings["latent_fit"] = time.perf_counter() - t0
+
+        # 2. G_rest from z* (ISP meshing, sewing and atlas).
+        t0 = time.perf_counter()
+        try:
+            rest_mesh = rest_garment_from_latent(isp, z, isp_category,
+                                                 int(_get(cfg, "grid_resolution"))).to_mesh_data(category)
+        except ValueError as exc:
+            raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
+                                 "garment_prior.grid_resolution or lower lambda_area") from None
+        timings["rest_mesh"] = time.perf_counter() - t0
+
+        # 3. U^ by guided reverse diffusion from U~, M~ and M.
+        t0 = time.perf_counter()
+        rho = float(_get(cfg, "rho"))
+        uv_map, uv_mask, guidance = complete_uv_map(
+            w.prior, partial_uv, partial_mask, panel_mask, category, w.normaliser,
+            schedule=w.schedule, sampler=str(_get(cfg, "sampler")), steps=int(_get(cfg, "steps")),
+            eta=float(_get(cfg, "eta")), guidance_mode=str(_get(cfg, "guidance_mode")),
+            rho=None if rho == 0 else rho, normalise_step=bool(_get(cfg, "normalise_step")),
+            seed=int(_get(cfg, "seed")), output_mask=str(_get(cfg, "output_mask")),
+            return_guidance=True)
+        self.last_guidance = guidance
+        uv_map = uv_map.numpy().astype(np.float32)
+        uv_mask = uv_mask.numpy().astype(bool)
+        if not np.isfinite(uv_map).all():
+            raise NumericalError("the DISP sampler produced NaN or infinite UV positions; lower "
+                                 "garment_prior.rho or use more garment_prior.steps")
+        if not uv_mask.any():
+            raise NumericalError("the DISP sampler produced an empty UV map; use "
+                                 "garment_prior.output_mask=panel")
+        timings["uv_completion"] = time.perf_counter() - t0
+
+        # 4. G: the vertices of G_rest moved onto U^.
+        t0 = time.perf_counter()
+        posed_mesh = posed_mesh_from_uv_map(rest_mesh, uv_map, uv_mask)
+        timings["posed_mesh"] = time.perf_counter() - t0
+        self.timings = timings
+
+        latent = z.detach().cpu().numpy().astype(np.float32).reshape(-1)
+        rest = RestGarment(latent, panel_mask, rest_mesh)
+        return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
+
+
+def _make_disp(config: Any) -> DISPPrior:
+    return DISPPrior(config)
+
+
+@hookimpl
+def dmap_register_components(registry):
+    registry.add("garment_prior", "disp", _make_disp, DISPConfig,
+                 "DISP: ISP latent fit (Eq. z) + guided UV diffusion prior (Sec. 4.3.1-2)")

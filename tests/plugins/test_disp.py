@@ -1,0 +1,300 @@
+"""The ``disp`` garment prior: a tiny bundle trained here, end to end through the pipeline, its errors."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmap.errors import ConfigError, InputError, ModelFileError, NumericalError
+from dmap.types import CATEGORIES, GarmentMeshData
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "synth"
+R = 32  # UV resolution of the tiny bundle
+
+
+def _samples():
+    from dmap.synth.dataset import load_sample
+
+    return [load_sample(FIXTURE / c / "000000.npz") for c in CATEGORIES]
+
+
+def _fast_config(bundle, **kw):
+    from dmap_plugins.disp import DISPConfig
+
+    base = dict(weights=str(bundle), iterations=40, grid_resolution=32, steps=3, threads=1,
+                device="cpu")
+    base.update(kw)
+    return DISPConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    """A DISP bundle: an ISP briefly trained on the 4 fixture patterns and an untrained UV prior."""
+    import torch
+
+    from dmap.diffusion.guidance import UVNormaliser
+    from dmap.diffusion.unet import DenoiserModel, UNetConfig, save_denoiser
+    from dmap.isp.networks import ISPConfig
+    from dmap.isp.sdf import panels_from_pattern, pattern_label_names
+    from dmap.train.isp import ISPGarment, ISPTrainConfig, train_isp
+    from dmap.weights import write_bundle
+
+    torch.set_num_threads(1)
+    work = tmp_path_factory.mktemp("disp_work")
+    samples = _samples()
+    names = pattern_label_names([s.pattern for s in samples])
+    garments = []
+    for s in samples:
+        front, back = panels_from_pattern(s.pattern, names)
+        rest_uv, rest_mask = s.uv_map(R, rest=True)
+        garments.append(ISPGarment(front, back, s.category, rest_uv, rest_mask))
+    cfg = ISPTrainConfig(
+        model=ISPConfig(latent_dim=8, width=64, depth=3, num_frequencies=4, label_names=names,
+                        categories=CATEGORIES, conditioning="embedding"),
+        steps=150, garments_per_step=4, points_per_garment=512, atlas_points_per_garment=128,
+        pool_size=4096, lr_net=3e-3, lr_latent=1e-2, log_every=50, checkpoint_every=10_000,
+        progress=False)
+    train_isp(garments, cfg, work / "isp", resume=False)
+
+    torch.manual_seed(0)
+    prior = DenoiserModel(UNetConfig(sample_size=(R, 2 * R), block_out_channels=(16, 32),
+                                     norm_num_groups=8, attention_head_dim=8))
+    maps = [s.uv_map(R) for s in samples]
+    norm = UVNormaliser.fit([m for m, _ in maps], [k for _, k in maps],
+                            [CATEGORIES.index(s.category) for s in samples])
+    save_denoiser(prior, work / "prior", metadata={"objective": "epsilon", "normaliser": norm.to_dict()})
+    (work / "normaliser.json").write_text(
+        '{"normaliser": %s, "uv_resolution": %d}' % (__import__("json").dumps(norm.to_dict()), R))
+    files = {"isp.safetensors": work / "isp" / "isp.safetensors", "isp.json": work / "isp" / "isp.json",
+             "prior/model.safetensors": work / "prior" / "model.safetensors",
+             "prior/config.json": work / "prior" / "config.json",
+             "prior/normaliser.json": work / "normaliser.json"}
+    return write_bundle(tmp_path_factory.mktemp("bundles") / "disp-tiny", files,
+                        {"name": "disp-tiny", "data": "tests/fixtures/synth"})
+
+
+@pytest.fixture(scope="module")
+def registry():
+    from dmap.registry import build_registry
+
+    return build_registry(autoload=False)
+
+
+@pytest.fixture(scope="module")
+def prior(bundle):
+    from dmap_plugins.disp import DISPPrior
+
+    return DISPPrior(_fast_config(bundle))
+
+
+def _pipeline(registry, garment_prior_config):
+    from dmap.pipeline import Pipeline, PipelineSettings
+    from dmap.registry import STAGES
+
+    configs = {s: registry.get(s, "none" if s.endswith("refiner") else "oracle").config_class(
+        name="none" if s.endswith("refiner") else "oracle") for s in STAGES}
+    configs["garment_prior"] = garment_prior_config
+    return Pipeline.from_configs(configs, PipelineSettings(uv_resolution=R), registry=registry)
+
+
+def _one_line(exc) -> str:
+    msg = str(exc.value)
+    assert "\n" not in msg and msg
+    return msg
+
+
+# ------------------------------------------------------------------------------- end to end
+def test_registered_and_satisfies_protocol(registry, prior):
+    from dmap.interfaces import GarmentPrior
+
+    assert registry.get("garment_prior", "disp").config_class.__name__ == "DISPConfig"
+    assert isinstance(prior, GarmentPrior)
+    assert prior.weights.resolution == R and prior.weights.categories == CATEGORIES
+
+
+@pytest.mark.parametrize("category", ["skirt", "shirt"])
+def test_end_to_end_through_the_pipeline(registry, bundle, category):
+    from dmap.io import load_input
+
+    inp = load_input(FIXTURE / category / "000000.npz")
+    pipeline = _pipeline(registry, _fast_config(bundle))
+    result = pipeline.run(inp)
+    prior = result.prior
+    rest, posed = prior.rest, prior.posed
+    assert rest.latent.shape == (8,) and np.isfinite(rest.latent).all()
+    assert rest.panel_mask.shape == (2, R, R) and rest.panel_mask.dtype == bool
+    assert rest.panel_mask[0].any() and rest.panel_mask[1].any()
+    for mesh in (rest.mesh, posed.mesh):
+        assert isinstance(mesh, GarmentMeshData) and mesh.category == category
+        assert np.isfinite(mesh.vertices).all()
+        assert len(mesh.vertices) < len(mesh.panel_uv)  # seams are welded
+    np.testing.assert_array_equal(posed.mesh.faces, rest.mesh.faces)
+    assert posed.uv_map.shape == (2, 3, R, R) and posed.uv_mask.shape == (2, R, R)
+    np.testing.assert_array_equal(posed.uv_mask, rest.panel_mask)  # output_mask="panel"
+    stage = pipeline.stages["garment_prior"]
+    assert set(stage.timings) == {"latent_fit", "rest_mesh", "uv_completion", "posed_mesh"}
+    assert len(stage.last_guidance.history) == 3
+
+
+# ------------------------------------------------------------------------- posed mesh from map
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_posed_mesh_reproduces_a_rasterised_mesh(category):
+    from dmap.geometry.garment import posed_mesh_from_uv_map
+    from dmap.geometry.uvmap import rasterize_uv_map
+    from dmap.synth.dataset import load_sample
+    from dmap.synth.patterns import CATEGORY_SCALE
+
+    s = load_sample(FIXTURE / category / "000000.npz")
+    g = s.garment
+    verts = s.garment_vertices
+    res = 64
+    uv_map, mask = rasterize_uv_map(g.panel_uv, g.panel_side, g.faces, verts[g.vertex_of_panel], res)
+    rest = GarmentMeshData(category, s.rest_vertices.copy(), g.panel_uv, g.panel_side.astype(np.int64),
+                           g.faces, g.vertex_of_panel)
+    posed = posed_mesh_from_uv_map(rest, uv_map, mask)
+    err = np.linalg.norm(posed.vertices - verts, axis=1)
+    cell = CATEGORY_SCALE[category] * 2.0 / res  # metres of fabric per UV-map cell
+    # Interior vertices are exact up to the piecewise-linear mesh; boundary vertices are extrapolated.
+    # The open shirt's centre-front opening is 2 cells wide at R = 64 and its hem curls (worst vertex: 1.4 cells).
+    assert np.quantile(err, 0.95) < 0.75 * cell, (np.quantile(err, 0.95), cell)
+    assert err.max() < 1.5 * cell and err.mean() < 0.25 * cell, (err.max(), err.mean(), cell)
+    nearest = posed_mesh_from_uv_map(rest, uv_map, mask, boundary="nearest")
+    assert err.mean() < np.linalg.norm(nearest.vertices - verts, axis=1).mean()
+    np.testing.assert_array_equal(posed.faces, rest.faces)
+    assert len(posed.vertices) == len(rest.vertices)
+
+
+def test_posed_mesh_rejects_nan_and_empty_maps():
+    from dmap.geometry.garment import posed_mesh_from_uv_map
+
+    s = _samples()[2]
+    g = s.garment
+    rest = GarmentMeshData(s.category, s.rest_vertices.copy(), g.panel_uv, g.panel_side.astype(np.int64),
+                           g.faces, g.vertex_of_panel)
+    uv_map, mask = s.uv_map(R)
+    bad = uv_map.copy()
+    i, j = np.argwhere(mask[0])[0]
+    bad[0, :, i, j] = np.nan
+    with pytest.raises(InputError, match="NaN") as e:
+        posed_mesh_from_uv_map(rest, bad, mask)
+    _one_line(e)
+    with pytest.raises(InputError, match="empty") as e:
+        posed_mesh_from_uv_map(rest, uv_map, np.zeros_like(mask))
+    _one_line(e)
+    half = mask.copy()
+    half[1] = False
+    with pytest.raises(InputError, match="back panel") as e:
+        posed_mesh_from_uv_map(rest, uv_map, half)
+    _one_line(e)
+    # NaN outside the mask is ignored
+    nan_out = np.where(mask[:, None], uv_map, np.nan).astype(np.float32)
+    out = posed_mesh_from_uv_map(rest, nan_out, mask)
+    assert np.isfinite(out.vertices).all()
+
+
+# ---------------------------------------------------------------------------------- errors
+def test_missing_bundle_one_line(tmp_path):
+    from dmap_plugins.disp import DISPPrior
+
+    for location in (str(tmp_path / "nowhere"), "builtin://weights/disp-does-not-exist"):
+        with pytest.raises(ModelFileError) as e:
+            DISPPrior(_fast_config(location))
+        msg = _one_line(e)
+        assert msg.startswith(f"no DISP weights at {location}: train them with dmap-train")
+        assert "garment_prior.weights=<folder>" in msg
+
+
+def test_tampered_bundle_one_line(bundle, tmp_path):
+    from dmap_plugins.disp import DISPPrior
+
+    copy = tmp_path / "tampered"
+    shutil.copytree(bundle, copy)
+    target = copy / "prior" / "model.safetensors"
+    target.chmod(0o644)
+    data = bytearray(target.read_bytes())
+    data[-1] ^= 0xFF
+    target.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="does not match its sha256") as e:
+        DISPPrior(_fast_config(copy))
+    _one_line(e)
+
+
+def test_wrong_resolution_one_line(bundle, prior):
+    from dmap.types import PartialUVMap
+    from dmap_plugins.disp import DISPPrior
+
+    pos = np.full((2, 3, 16, 16), -1.0, np.float32)
+    mask = np.zeros((2, 16, 16), bool)
+    mask[:, 4:12, 4:12] = True
+    pos[:, :, 4:12, 4:12] = 0.5
+    with pytest.raises(InputError) as e:
+        prior.fit(PartialUVMap(pos, mask), "skirt", None)
+    msg = _one_line(e)
+    assert "R=16" in msg and f"R={R}" in msg
+    with pytest.raises(ConfigError) as e:
+        DISPPrior(_fast_config(bundle, uv_resolution=64))
+    msg = _one_line(e)
+    assert "64" in msg and f"R={R}" in msg
+
+
+def test_bad_setting_and_unknown_category(bundle, prior, monkeypatch):
+    from dmap.types import PartialUVMap
+    from dmap_plugins.disp import DISPPrior
+
+    with pytest.raises(ConfigError, match="guidance_mode") as e:
+        DISPPrior(_fast_config(bundle, guidance_mode="fast"))
+    _one_line(e)
+    monkeypatch.setattr(prior.weights, "categories", ("skirt",))
+    uv_map, mask = _samples()[2].uv_map(R)
+    with pytest.raises(InputError, match="do not cover category 'shirt'") as e:
+        prior.fit(PartialUVMap(uv_map, mask), "shirt", None)
+    _one_line(e)
+
+
+def test_nan_from_the_sampler_is_a_numerical_error(prior, monkeypatch):
+    import torch
+
+    import dmap.diffusion.guidance as guidance
+    from dmap.types import PartialUVMap
+
+    def diverged(*args, **kwargs):
+        mask = torch.as_tensor(args[3])
+        return torch.full((2, 3, R, R), float("nan")), mask, None
+
+    monkeypatch.setattr(guidance, "complete_uv_map", diverged)
+    uv_map, mask = _samples()[0].uv_map(R)
+    with pytest.raises(NumericalError, match="NaN") as e:
+        prior.fit(PartialUVMap(uv_map, mask), "skirt", None)
+    _one_line(e)
+
+
+# ------------------------------------------------------------------------------ import cost
+def test_dmap_plugins_lists_disp_without_torch(cli_env):
+    code = ("import sys; sys.argv=['dmap-plugins', '--stage', 'garment_prior']; "
+            "from dmap.cli.plugins import main; main(); "
+            "assert 'dmap_plugins.disp' in sys.modules; "
+            "heavy=[m for m in ('torch','onnxruntime','hydra','warp','newton','diffusers') if m in sys.modules]; "
+            "assert not heavy, heavy")
+    out = subprocess.run([sys.executable, "-c", code], env=cli_env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "disp  [dmap]" in out.stdout and "guidance_mode: str = 'exact'" in out.stdout
+
+
+def test_reconstruct_without_weights_fails_in_one_line(tmp_path, cli_env):
+    from conftest import script
+
+    if (Path(__file__).resolve().parents[2] / "plugins" / "assets" / "weights" / "disp-v1").exists():
+        pytest.skip("builtin DISP weights are shipped")
+    out = subprocess.run([script("dmap-reconstruct"), "garment_prior=disp", f"output_dir={tmp_path / 'out'}",
+                          f"hydra.run.dir={tmp_path / 'run'}"], env=cli_env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last == ("dmap: error: no DISP weights at builtin://weights/disp-v1: train them with dmap-train "
+                    "(docs/training.md) or set garment_prior.weights=<folder>"), out.stderr
+    assert not (tmp_path / "out").exists()
