@@ -1,0 +1,17 @@
+# dmap-train: train the DISP networks (ISP, paper Sec. 3.1; the UV diffusion prior, Sec. 3.2) and
+# collect them into a weight bundle. Fields and their meaning: dmap.cli.train.TrainSettings
+# (docs/training.md). Required: task=isp|prior|bundle; data.root for isp and prior.
+defaults:
+  - train_schema
+  - override hydra/job_logging: disabled
+  - override hydra/hydra_logging: disabled
+  - _self_
+
+# Hydra writes nothing: the run folder (out_dir) holds the composed config (train_config.yaml),
+# run.json, checkpoints and the JSONL loss log, written by dmap-train itself.
+hydra:
+  job:
+    chdir: false
+  output_subdir: null
+  run:
+    dir: .

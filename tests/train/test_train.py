@@ -1,0 +1,200 @@
+"""dmap-train: ISP and prior training through the CLI, resuming, bundles, one-line errors.
+
+Runs on the 4-sample fixture with tiny networks (a few seconds per command once torch is imported).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO, script
+
+FIXTURE = REPO / "tests" / "fixtures" / "synth"
+
+TINY_ISP = ["isp.width=32", "isp.depth=2", "isp.pool_size=256", "isp.points_per_garment=64",
+            "isp.atlas_points_per_garment=32", "isp.extra_patterns_per_category=1", "isp.log_every=1",
+            "isp.iou_garments_per_category=2", "data.uv_resolution=16", "progress=false", "threads=1"]
+TINY_PRIOR = ["prior.block_out_channels=[8,16]", "prior.norm_num_groups=8", "prior.attention_head_dim=4",
+              "prior.batch_size=2", "prior.log_every=1", "data.uv_resolution=16", "data.split=all",
+              "progress=false", "threads=1"]
+
+
+def train(argv, capsys=None):
+    """Runs ``dmap-train`` in-process; returns ``(exit code, stderr)``."""
+    from dmap.cli.train import main
+
+    code = 0
+    try:
+        main(list(argv))
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    err = capsys.readouterr().err if capsys is not None else ""
+    return code, err
+
+
+def steps_logged(path: Path) -> list[int]:
+    return [json.loads(line)["step"] for line in path.read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """An ISP run and a prior run of 2 steps each on the fixture."""
+    root = tmp_path_factory.mktemp("runs")
+    isp, prior = root / "isp", root / "prior"
+    code, _ = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=2", *TINY_ISP])
+    assert code == 0
+    code, _ = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "steps=2", *TINY_PRIOR])
+    assert code == 0
+    return isp, prior
+
+
+def test_isp_run_folder(runs):
+    isp, _ = runs
+    for name in ("checkpoint.safetensors", "checkpoint.json", "checkpoint_state.json", "losses.jsonl",
+                 "run.json", "metrics.json", "train_config.yaml"):
+        assert (isp / name).is_file(), name
+    assert json.loads((isp / "checkpoint_state.json").read_text())["step"] == 2
+    assert steps_logged(isp / "losses.jsonl") == [1, 2]
+    run = json.loads((isp / "run.json").read_text())
+    # the fixture's skirt is in the test split: 3 train samples, counted per category
+    assert run["data"]["samples_per_category"] == {"skirt": 0, "trousers": 1, "shirt": 1, "open_shirt": 1}
+    assert len(run["data"]["sha256"]) == 64
+    metrics = json.loads((isp / "metrics.json").read_text())
+    assert set(metrics["iou"]) == {"skirt", "trousers", "shirt", "open_shirt"}  # skirt: pattern-only
+
+
+def test_isp_resume_continues_the_step_counter(runs, tmp_path, capsys):
+    isp = tmp_path / "isp"
+    shutil.copytree(runs[0], isp)
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=3", *TINY_ISP], capsys)
+    assert code == 0, err
+    assert "steps 2 -> 3" in err
+    assert "no train sample of category 'skirt'" in err
+    assert json.loads((isp / "checkpoint_state.json").read_text())["step"] == 3
+    assert steps_logged(isp / "losses.jsonl") == [1, 2, 3]
+
+
+def test_prior_run_and_resume(runs, tmp_path, capsys):
+    prior = tmp_path / "prior"
+    shutil.copytree(runs[1], prior)
+    assert json.loads((prior / "checkpoint" / "state.json").read_text())["step"] == 2
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "steps=3", *TINY_PRIOR], capsys)
+    assert code == 0, err
+    assert json.loads((prior / "checkpoint" / "state.json").read_text())["step"] == 3
+    assert steps_logged(prior / "loss.jsonl") == [1, 2, 3]
+    meta = json.loads((prior / "checkpoint" / "config.json").read_text())["metadata"]
+    assert meta["uv_resolution"] == 16 and len(meta["normaliser"]["scale"]) == 4
+
+
+def test_resume_false_starts_afresh(runs, tmp_path, capsys):
+    isp = tmp_path / "isp"
+    shutil.copytree(runs[0], isp)
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=1", "resume=false",
+                       *TINY_ISP], capsys)
+    assert code == 0, err
+    assert steps_logged(isp / "losses.jsonl") == [1]
+
+
+def test_bundle_verifies_and_loads(runs, tmp_path, capsys):
+    from dmap.diffusion.unet import load_denoiser
+    from dmap.isp.networks import load_isp
+    from dmap.weights import open_bundle
+
+    out = tmp_path / "weights" / "disp-test"
+    code, err = train(["task=bundle", f"bundle.isp_run={runs[0]}", f"bundle.prior_run={runs[1]}",
+                       "bundle.name=disp-test", f"out_dir={out}"], capsys)
+    assert code == 0, err
+    bundle = open_bundle(out)
+    m = bundle.manifest
+    assert m["name"] == "disp-test" and m["contains"] == ["isp", "prior"]
+    assert set(m["files"]) == {"isp.safetensors", "isp.json", "prior/model.safetensors", "prior/config.json"}
+    assert {"root", "synth_config", "samples_per_category", "sha256", "split"} <= set(m["data"])
+    assert m["metrics"]["isp"]["step"] == 2 and m["metrics"]["prior"]["step"] == 2
+    assert m["configs"]["isp"]["model"]["conditioning"] == "embedding"
+    assert m["prior"]["uv_resolution"] == 16 and m["prior"]["weights_source"] == "ema"
+    isp = load_isp(bundle.path("isp.safetensors"))
+    assert isp.config.categories == ("skirt", "trousers", "shirt", "open_shirt")
+    model, meta = load_denoiser(out / "prior")
+    assert meta["normaliser"]["scale"] and model.config.num_class_embeds == 4
+    assert model.config.sample_size == (16, 32)
+
+
+def test_bundle_with_isp_only(runs, tmp_path, capsys):
+    from dmap.weights import open_bundle
+
+    out = tmp_path / "b"
+    code, err = train(["task=bundle", f"bundle.isp_run={runs[0]}", f"out_dir={out}"], capsys)
+    assert code == 0, err
+    m = open_bundle(out).manifest
+    assert m["contains"] == ["isp"] and "prior" not in m and set(m["files"]) == {"isp.safetensors", "isp.json"}
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["task=paint"], "unknown task"),
+    (["task=isp", f"data.root={FIXTURE}", "steps=abc"], "wrong type for steps"),
+    (["task=prior", f"data.root={FIXTURE}", "prior.batch_size=1.5"], "wrong type for prior.batch_size"),
+    (["task=isp"], "missing required value data.root"),
+    ([], "missing required value task"),
+    (["task=prior", f"data.root={FIXTURE}", "data.uv_resolution=20"], "divisible by 8"),
+    (["task=bundle"], "bundle.isp_run"),
+])
+def test_bad_override_one_line_writes_nothing(argv, needle, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    code, err = train([*argv, f"out_dir={tmp_path / 'out'}"], capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dmap: error:") and needle in lines[0], err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_empty_dataset_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "data").mkdir()
+    code, err = train(["task=prior", f"data.root={tmp_path / 'data'}", f"out_dir={tmp_path / 'out'}"], capsys)
+    assert code == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "no train samples" in lines[0] and "dmap-synth" in lines[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data"]
+
+
+def test_foreign_out_dir_is_refused(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("mine")
+    code, err = train(["task=isp", f"data.root={FIXTURE}", "data.split=all", f"out_dir={tmp_path}", *TINY_ISP],
+                      capsys)
+    assert code == 2 and "no dmap-train run folder" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_console_script_installed(cli_env, tmp_path):
+    out = subprocess.run([script("dmap-train"), "task=nope"], env=cli_env, cwd=tmp_path, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 2 and out.stderr.startswith("dmap: error: unknown task"), out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_data_adapters_on_the_fixture():
+    import torch
+
+    from dmap.train.data import PriorDataset, fit_normaliser, isp_garments, select_samples, uv_maps
+
+    samples = select_samples(FIXTURE, split="all")
+    assert [c for c, *_ in samples.items] == ["skirt", "trousers", "shirt", "open_shirt"]
+    assert samples.sha256() == select_samples(FIXTURE, split="all").sha256()
+    ds = samples.dataset()
+    maps = uv_maps(ds, 16)
+    assert maps[0].shape == (4, 2, 3, 16, 16) and maps[1].dtype == bool
+    norm = fit_normaliser(ds, 16, maps=maps)
+    prior = PriorDataset(ds, 16, norm, maps=maps)
+    item = prior[2]
+    assert item["x0"].shape == (4, 16, 32) and int(item["category"]) == 2
+    assert float(item["x0"].abs().max()) <= 1.0 + 1e-6 and torch.isfinite(prior.x0).all()
+    garments = isp_garments(ds, 16, extra_patterns_per_category=2, seed=0)
+    assert len(garments) == 4 + 8
+    assert garments[0].rest_uv_map.shape == (2, 3, 16, 16) and garments[-1].rest_uv_map is None
+    assert np.asarray(garments[0].rest_mask).any()
