@@ -1,0 +1,75 @@
+"""Write ``docs/results.md``: every evaluated configuration on a synthetic test split, one command.
+
+Run ``python examples/make_results.py --data data/synth --split test [--per-category 20]``.
+Each configuration below is evaluated with ``dmap-evaluate`` (same configs as
+``dmap-reconstruct``); configurations whose weights are not shipped yet are listed as skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from datetime import date
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+CONFIGS = [
+    ("Upper bound: every stage from ground truth (checks the evaluation itself)", []),
+    ("Completion baseline: nearest-neighbour fill of U~ in the true panel mask, front and back observed",
+     ["garment_prior=nearest_fill"]),
+    ("Completion baseline, back half of the observations removed (front view only)",
+     ["garment_prior=nearest_fill", "experiment=front_normal_only"]),
+    ("DISP prior (ground-truth mapping), front and back observed", ["garment_prior=disp"]),
+    ("DISP prior (ground-truth mapping), back half removed", ["garment_prior=disp", "experiment=front_normal_only"]),
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default=str(REPO / "data" / "synth"))
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--per-category", type=int, default=0)
+    parser.add_argument("--out", default=str(REPO / "docs" / "results.md"))
+    args = parser.parse_args()
+    exe = str(Path(sys.executable).parent / "dmap-evaluate")
+    sections = []
+    for title, overrides in CONFIGS:
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [exe, "--data", args.data, "--split", args.split, "--out", tmp, "--title", title]
+            if args.per_category:
+                cmd += ["--per-category", str(args.per_category)]
+            run = subprocess.run(cmd + ["--", *overrides], capture_output=True, text=True)
+            if run.returncode != 0:
+                reason = (run.stderr.strip().splitlines() or ["failed"])[-1]
+                sections.append(f"### {title}\n\nSkipped: `{reason}`\n")
+                print(f"skipped: {title}: {reason}", file=sys.stderr)
+                continue
+            md = (Path(tmp) / "results.md").read_text()
+            data = json.loads((Path(tmp) / "results.json").read_text())
+            command = "dmap-evaluate --data DATA --split " + args.split + (" -- " + " ".join(overrides) if overrides else "")
+            sections.append(md + f"\n`{command}`\n")
+            print(md)
+            del data
+    header = f"""# Results
+
+Produced by `python examples/make_results.py --data {Path(args.data).name if Path(args.data).is_absolute() else args.data} --split {args.split}` on {date.today().isoformat()}.
+Medians per category over the `{args.split}` split of the synthetic dataset (`docs/data.md`).
+CD: Chamfer distance in cm (10k area-uniform samples per surface, symmetric mean of L2 distances,
+`dmap.metrics`); IoU: silhouette IoU of the rendered reconstruction against the rendered ground
+truth, in %; NC: normal consistency (mean |cos| between nearest surface samples). The estimator
+stages (segmentation, normals, body, back normals, mapping) are ground-truth oracles in every row
+here, so these rows measure the garment prior and completion alone: the upper bound of the
+learned pipeline (issue targets: CD under 0.5 cm and IoU over 97% per category; with the back
+half removed, CD within 1.5 cm and better than nearest-neighbour filling).
+
+"""
+    Path(args.out).write_text(header + "\n".join(sections))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
