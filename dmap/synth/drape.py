@@ -6,9 +6,11 @@ The recipe (``DESIGN.md`` section 6, measured on these machines):
    ellipse fitted around the body slice at its height (per 2 cm; enclosing the slice grown by
    1.2 cm, or larger until its perimeter equals the garment's girth there), at its fraction of the
    panel's half-width along the front or back half of that ellipse, so side seams start closed.
-   Trouser legs wrap each leg below the crotch; shirts roll the top 7.5 cm over the shoulder seam
-   and wrap sleeves as cylinders about the shoulder-elbow axis. Vertices closer than 6 mm to the
-   body are pushed out to 8 mm.
+   Trouser legs wrap each leg below the crotch; shirts roll the top over the shoulder seam (a
+   quarter circle whose radius is the wrap's median depth at the seam, 4.8-8.9 cm, so the roll
+   is not stretched) and wrap sleeves as cylinders about the shoulder-elbow axis, starting at the
+   torso wrap's armpit (fabric beyond the armpit but below the under-arm seam line, i.e. a hem
+   wider than the chest, is torso). Vertices closer than 6 mm to the body are pushed out to 8 mm.
 2. **Rest shape from the 2D panels**: triangle rest poses and areas (hence masses) and bending rest
    lengths come from the flat panels, rest bending angles are 0.
 3. **SNUG material**: 426 kg/m^3 x 4.7e-4 m, E = 7e4, Poisson 0.485 (Lame mu 23,569, lambda
@@ -440,7 +442,8 @@ def _wrap_shirt(garment: Any, body: Body, x: np.ndarray, y: np.ndarray, h: np.nd
     bv = body.vertices.astype(np.float64)
     pid = body.part_ids
     step = 0.02
-    roll = 0.075  # length of fabric rolled over the shoulder
+    roll_min, roll_max = 0.075, 0.14  # length of fabric rolled over the shoulder (adapted below)
+    r_up = roll_min * 2.0 / np.pi  # vertical rise of the roll (4.8 cm)
     out = np.zeros((x.shape[0], 3))
     done = np.zeros(x.shape[0], dtype=bool)
     shoulder_seam = label_vertices("seam_shoulder")
@@ -450,38 +453,71 @@ def _wrap_shirt(garment: Any, body: Body, x: np.ndarray, y: np.ndarray, h: np.nd
     else:
         armhole = label_vertices("armhole")
         x_arm = np.abs(x[armhole]).max() if armhole.size else np.inf
-    torso = np.abs(x) <= x_arm + 1e-6
+    # The sleeves are what lies beyond the armpit *above* the under-arm seam line. A shirt whose hem
+    # is wider than its chest also reaches past the armpit below the armpit: that fabric is torso
+    # (wrapping it on the arm cylinder started the side seams stretched up into the armpit, and the
+    # drape then hiked the whole hem by several cm).
+    frames = {}
+    torso = np.ones(x.shape[0], dtype=bool)
+    if sleeve_seam.size:
+        for arm_sign in (1.0, -1.0):
+            ss = sleeve_seam[np.sign(x[sleeve_seam]) == arm_sign]
+            sp = np.stack([x[ss], y[ss]], 1)
+            d2 = sp[np.argmax(np.abs(sp[:, 0]))] - sp[np.argmin(np.abs(sp[:, 0]))]
+            d2 /= max(np.linalg.norm(d2), 1e-9)
+            n2 = np.array([-d2[1], d2[0]])
+            if n2[1] < 0:
+                n2 = -n2  # n2 points up, towards the shoulder seam
+            root = sp[np.argmin(np.abs(sp[:, 0]))]
+            frames[arm_sign] = (root, d2, n2)
+            across = (np.stack([x, y], 1) - root) @ n2
+            torso &= ~((np.sign(x) == arm_sign) & (np.abs(x) > x_arm + 1e-6) & (across > -1e-4))
     # shoulder seam height (panel y) as a function of x, per side of the body
     seam_y = _interp_curve(x, x[shoulder_seam], y[shoulder_seam]) if shoulder_seam.size else np.full_like(x, y.max())
-    r_up = roll * 2.0 / np.pi  # vertical rise of the quarter roll
     anchor_h = float(h[0] - y[0] + anchor_m)
     torso_pts = bv[_part_mask(pid, ("upper_torso", "lower_torso"))]
     rows = _Rows(torso_pts, h.min() - 0.3, h.max() + step, step, settings.wrap_ease)
     d_top = seam_y - y  # fabric distance below the shoulder seam
-    y_flat = np.minimum(y, seam_y - roll)  # rolled vertices sit at the roll's base
-    ext = {}
-    for s in (1.0, -1.0):
-        ext[s] = _extents(garment, x, y_flat, torso & (side == s), rows.centres - anchor_h + anchor_m, step,
-                          "seam_side_left", "seam_side_right")
-        ext[s] = (np.maximum(ext[s][0], -x_arm), np.minimum(ext[s][1], x_arm))
-    girth = (ext[1.0][1] - ext[1.0][0]) + (ext[-1.0][1] - ext[-1.0][0])
-    top_y = float((seam_y - roll)[torso].max())
-    h_flat = np.zeros_like(h)
-    wrap_girth = girth.copy()
-    h_flat[torso], wrap_girth[torso] = _vertical_map(
-        y_flat[torso], girth[torso], rows, anchor_h - r_up, top_y)
-    for s in (1.0, -1.0):
-        m = torso & (side == s)
-        lo, hi = ext[s]
-        base = _place_on_rows(x[m], h_flat[m], side[m], rows, lo[m], hi[m], wrap_girth[m])
-        dt = d_top[m]
-        rolled = dt < roll
-        phi = (1.0 - np.clip(dt / roll, 0.0, 1.0)) * 0.5 * np.pi
-        ell = rows.at(h_flat[m])
-        depth = np.abs(base[:, 2] - ell[:, 1])  # horizontal distance to the seam line z = cz
-        base[rolled, 1] += r_up * np.sin(phi[rolled])
-        base[rolled, 2] -= s * depth[rolled] * (1.0 - np.cos(phi[rolled]))
-        out[m] = base
+    at_seam = torso & (d_top < 0.01) & np.isin(np.arange(x.shape[0]), shoulder_seam)
+    roll = roll_min
+    for _pass in range(2):
+        # Pass 1 rolls 7.5 cm; the roll then runs from the shoulder seam (z = cz) forward/back to
+        # the ellipse and must cover that depth: a quarter ellipse with semi-axes (depth, r_up).
+        # Pass 2 rolls as much fabric as that arc needs at the shoulder seam (90th percentile),
+        # so the start is not stretched over the shoulders (stretch there pulls the hem up).
+        y_flat = np.minimum(y, seam_y - roll)  # rolled vertices sit at the roll's base
+        ext = {}
+        for s in (1.0, -1.0):
+            ext[s] = _extents(garment, x, y_flat, torso & (side == s), rows.centres - anchor_h + anchor_m, step,
+                              "seam_side_left", "seam_side_right")
+        girth = (ext[1.0][1] - ext[1.0][0]) + (ext[-1.0][1] - ext[-1.0][0])
+        top_y = float((seam_y - roll)[torso].max())
+        h_flat = np.zeros_like(h)
+        wrap_girth = girth.copy()
+        h_flat[torso], wrap_girth[torso] = _vertical_map(
+            y_flat[torso], girth[torso], rows, anchor_h - r_up, top_y)
+        depth = np.zeros_like(h)
+        for s in (1.0, -1.0):
+            m = torso & (side == s)
+            lo, hi = ext[s]
+            base = _place_on_rows(x[m], h_flat[m], side[m], rows, lo[m], hi[m], wrap_girth[m])
+            dt = d_top[m]
+            rolled = dt < roll
+            phi = (1.0 - np.clip(dt / roll, 0.0, 1.0)) * 0.5 * np.pi
+            ell = rows.at(h_flat[m])
+            depth[m] = np.abs(base[:, 2] - ell[:, 1])  # horizontal distance to the seam line z = cz
+            base[rolled, 1] += r_up * np.sin(phi[rolled])
+            base[rolled, 2] -= s * depth[m][rolled] * (1.0 - np.cos(phi[rolled]))
+            out[m] = base
+        if _pass == 1 or not at_seam.any():
+            break
+        # a quarter circle over the shoulder: rise = horizontal run = the median depth at the seam
+        radius = float(np.clip(np.median(depth[at_seam]), roll_min * 2.0 / np.pi, roll_max * 2.0 / np.pi))
+        new_roll = 0.5 * np.pi * radius
+        if new_roll <= roll + 1e-3:
+            break
+        r_up = radius
+        roll = new_roll
     done |= torso
     sleeve = ~torso
     if sleeve.any():
@@ -494,14 +530,7 @@ def _wrap_shirt(garment: Any, body: Body, x: np.ndarray, y: np.ndarray, h: np.nd
             axis = elbow - shoulder
             axis /= np.linalg.norm(axis)
             # 2D sleeve frame: direction of the under-arm seam on this side, outward
-            ss = sleeve_seam[np.sign(x[sleeve_seam]) == arm_sign]
-            sp = np.stack([x[ss], y[ss]], 1)
-            d2 = sp[np.argmax(np.abs(sp[:, 0]))] - sp[np.argmin(np.abs(sp[:, 0]))]
-            d2 /= max(np.linalg.norm(d2), 1e-9)
-            n2 = np.array([-d2[1], d2[0]])
-            if n2[1] < 0:
-                n2 = -n2  # n2 points up, towards the shoulder seam
-            root = sp[np.argmin(np.abs(sp[:, 0]))]
+            root, d2, n2 = frames[arm_sign]
             rel = np.stack([x[m], y[m]], 1) - root
             along = rel @ d2
             across = rel @ n2  # 0 at the under-arm seam, max at the shoulder seam
@@ -516,8 +545,12 @@ def _wrap_shirt(garment: Any, body: Body, x: np.ndarray, y: np.ndarray, h: np.nd
             arm_pts = bv[_part_mask(pid, (f"upper_arm_{tag}", f"lower_arm_{tag}"))] - shoulder
             t_arm = arm_pts @ axis
             r_arm = np.linalg.norm(arm_pts - t_arm[:, None] * axis, axis=1)
-            # sleeve starts at the armpit: put its root at the shoulder joint offset along the axis
-            t = along + 0.02
+            # the sleeve starts at the armpit: its root ring goes through where the torso wrap put
+            # the armpit (a wide torso ellipse puts it beyond the shoulder joint; a root at the
+            # joint started the armhole seams stretched several-fold, pulling the body up)
+            tv = np.where(torso)[0]
+            k = tv[np.argmin(np.hypot(x[tv] - root[0], y[tv] - root[1]))]
+            t = along + max(0.02, float((out[k] - shoulder) @ axis))
             r_body = np.array([r_arm[np.abs(t_arm - ti) < 0.02].max() if np.any(np.abs(t_arm - ti) < 0.02)
                                else r_arm.max() for ti in t])
             radius = np.maximum(2.0 * width / (2.0 * np.pi), r_body + settings.wrap_ease)

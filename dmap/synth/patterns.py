@@ -873,7 +873,9 @@ def _draw(category: str, rng: np.random.Generator, body: BodyMeasurements) -> di
                     back_waist_rise=_u(rng, 0.0, 0.04))
     # shirt / open_shirt
     chest = b.chest_circumference + _u(rng, 0.06, 0.30)
-    length = b.neck_height - _u(rng, b.waist_height - 0.02, b.crotch_height + 0.02)  # hem: waist..crotch
+    # hem between the crotch and the waist (_u needs lo < hi: with the bounds the other way round it
+    # returned waist - 2 cm for every shirt)
+    length = b.neck_height - _u(rng, b.crotch_height + 0.02, b.waist_height - 0.02)
     hem_height = b.neck_height - length
     need_hem = b.hip_circumference if hem_height < b.hip_height + 0.08 else b.waist_circumference
     hem = max(chest * _u(rng, 0.92, 1.12), need_hem + _u(rng, 0.06, 0.16))
