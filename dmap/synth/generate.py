@@ -246,7 +246,8 @@ def run_batch(config: SynthConfig, progress: bool = True) -> dict:
 
 
 def fixture_config(out_dir: str | os.PathLike, categories: Sequence[str] = CATEGORIES) -> SynthConfig:
-    """Settings of the tiny test fixture: one sample per category, low-res body, short motion."""
-    return SynthConfig(out_dir=str(out_dir), categories=list(categories), count=1, resolution=64,
+    """Settings of the tiny test fixture: one sample per category, low-res body (stored in the file),
+    short motion."""
+    return SynthConfig(out_dir=str(out_dir), categories=list(categories), count=1, resolution=64, embed_body=True,
                        edge_length=0.03, target_vertices=0, body_resolution="low", motion_frames=30,
                        min_frame=10)
