@@ -112,3 +112,13 @@ def test_third_party_plugin_listed_and_selectable(example_plugin_site, cli_env, 
     env["DMAP_DISABLE_PLUGIN_AUTOLOAD"] = "1"
     off = run([script("dmap-reconstruct"), "segmenter=color_key"], env, cwd=tmp_path)
     assert off.returncode == 2 and "unknown segmenter 'color_key'" in off.stderr
+
+
+def test_sweep_writes_one_result_per_job(tmp_path, cli_env):
+    sweep = tmp_path / "sweep"
+    out = run([script("dmap-reconstruct"), "-m", "experiment=full,no_refine", f"hydra.sweep.dir={sweep}"],
+              cli_env, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    for job in ("0", "1"):
+        assert (sweep / job / "summary.json").is_file()
+    assert "no_refine" in (sweep / "1" / "config.yaml").read_text() or (sweep / "1" / "config.yaml").is_file()

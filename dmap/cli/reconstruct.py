@@ -41,7 +41,9 @@ def run(cfg: Any) -> Path:
     configs = {stage: component_config(cfg[stage], registry, stage) for stage in STAGES}
     settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True))
     out_dir = Path(str(cfg.output_dir))
-    if out_dir.exists() and any(p for p in out_dir.iterdir() if not p.name.startswith(".")) and not cfg.overwrite:
+    # Hydra's own files in its run directory (the job log, .hydra/) do not count as results
+    if out_dir.exists() and any(p for p in out_dir.iterdir() if not p.name.startswith(".") and p.suffix != ".log") \
+            and not cfg.overwrite:
         fail(f"output directory {out_dir} is not empty; choose another output_dir or pass overwrite=true", 2)
     inp = load_input(str(cfg.input))
     pipeline = Pipeline.from_configs(configs, settings, registry)
