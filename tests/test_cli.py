@@ -121,4 +121,4 @@ def test_sweep_writes_one_result_per_job(tmp_path, cli_env):
     assert out.returncode == 0, out.stderr[-2000:]
     for job in ("0", "1"):
         assert (sweep / job / "summary.json").is_file()
-    assert "no_refine" in (sweep / "1" / "config.yaml").read_text() or (sweep / "1" / "config.yaml").is_file()
+    assert (sweep / "multirun.yaml").is_file()
