@@ -100,7 +100,8 @@ def generate_sample(category: str, index: int, config: SynthConfig,
     """Make one sample (not saved). Returns a ``dmap.synth.dataset.SyntheticSample``.
 
     Raises:
-        RuntimeError: no attempt produced a drape within ``config.max_penetration``.
+        RuntimeError: no attempt produced a drape within ``config.max_penetration`` (a draw whose
+            drape raised or diverged counts as a failed attempt and is redrawn).
     """
     from dmap.synth.body import BodyModel, sample_shape
     from dmap.synth.dataset import RenderSettings, SyntheticSample
@@ -126,7 +127,13 @@ def generate_sample(category: str, index: int, config: SynthConfig,
         t_pattern = time.perf_counter() - t0
         motion = sample_motion(rng, num_frames=config.motion_frames)
         frame = int(rng.integers(config.min_frame, config.motion_frames))
-        result = drape(garment, model, shape, motion, frame, DrapeSettings(), rng)
+        try:
+            result = drape(garment, model, shape, motion, frame, DrapeSettings(), rng)
+        except (ValueError, RuntimeError, FloatingPointError) as exc:  # a draw the drape cannot handle
+            last_error = f"attempt {attempt}: {type(exc).__name__}: {exc}"
+            if log:
+                log(f"{category}/{index}: {last_error}; retrying")
+            continue
         t_drape = time.perf_counter() - t0 - t_pattern
         stats = {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v)
                  for k, v in dict(result.stats).items()}
