@@ -44,11 +44,13 @@ def test_plugins_unknown_stage_one_line(cli_env):
     ("garment_prior.uv_resolution=abc", "wrong type for garment_prior.uv_resolution", 2),
     ("experiment=nope", "Could not find 'experiment/nope'", 2),
     ("input=???", "missing required value input", 2),
+    ("garment_prior=disp garment_prior.weights=???", "missing required value garment_prior.weights", 2),
+    ("garment_prior=disp garment_prior.weights=/nonexistent", "no DISP weights at /nonexistent", 1),
 ])
 def test_bad_override_exits_nonzero_one_line_no_output(tmp_path, cli_env, override, needle, code):
     out_dir = tmp_path / "out"
-    out = run([script("dmap-reconstruct"), override, f"output_dir={out_dir}", f"hydra.run.dir={tmp_path / 'run'}"],
-              cli_env, cwd=tmp_path)
+    out = run([script("dmap-reconstruct"), *override.split(), f"output_dir={out_dir}",
+               f"hydra.run.dir={tmp_path / 'run'}"], cli_env, cwd=tmp_path)
     assert out.returncode == code, (out.stdout, out.stderr)
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dmap: error:") and needle in lines[0], out.stderr
