@@ -34,6 +34,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "dmap_plugins.assets",
     "dmap_plugins.disp",
     "dmap_plugins.baselines",
+    "dmap_plugins.skinning",
 )
 """Built-in plugin modules. They are registered through the entry-point group; this tuple is the
 fallback for a source tree that is not installed."""

@@ -1,0 +1,116 @@
+"""The ISP baseline (paper Sec. 5, Table "synthetic"): a rest garment deformed by body skinning.
+
+``isp_skinning`` is a ``garment_prior`` that ignores the partial UV map: it takes a rest garment
+G_rest (settled on the A-pose body) and deforms it with linear-blend skinning of the estimated body
+(``dmap.geometry.skinning``), like ISP and the other template methods the paper compares against
+("rely solely on the body model's skinning function"). It isolates what DISP's image-guided UV
+completion adds over skinning.
+
+* ``rest_from: oracle``: the rest garment is the synthetic sample's ground truth
+  (``sample.rest_vertices`` on the topology ``sample.garment``), so the baseline measures the
+  deformation alone; it needs a synthetic sample (a synthetic-data baseline, like the oracles).
+* ``rest_from: isp``: G_rest from an ISP latent fit of M~; not available yet.
+
+The garment's skinning weights come from the ``k`` nearest vertices of the A-pose body of the
+estimated shape (hands and head never lend weights, nor the arms to a skirt or trousers), diffused
+over the garment mesh by ``smoothing`` iterations so that a skirt blends the two legs instead of
+splitting between them. The body model is the one named by the estimate's ``params["resolution"]``
+(``"full"`` when absent). The skinned garment is then turned by the sample's view rotation (the
+synthetic sample's ``view_angle`` about world y, as its posed ground truth is; 0 without a sample).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dmap.errors import ConfigError, InputError
+from dmap.hookspecs import hookimpl
+
+REST_SOURCES = ("oracle", "isp")
+
+# body parts that never lend skinning weights, and those that do not for lower-body garments
+_NEVER = ("head", "hand_left", "hand_right")
+_ARMS = ("upper_arm_left", "upper_arm_right", "lower_arm_left", "lower_arm_right")
+_LOWER_BODY = ("skirt", "trousers")
+
+
+@dataclass
+class IspSkinningConfig:
+    """Rest garment deformed by the estimated body's linear-blend skinning (the ISP baseline).
+
+    Attributes:
+        rest_from: where G_rest comes from: ``oracle`` (the sample's ground truth) or ``isp``
+            (an ISP latent fit; needs DISP weights, not available yet).
+        k: nearest body vertices whose weights each garment vertex averages.
+        smoothing: iterations of weight diffusion along the garment mesh (0: none).
+    """
+
+    name: str = "isp_skinning"
+    rest_from: str = "oracle"
+    k: int = 8
+    smoothing: int = 50
+
+
+class IspSkinningPrior:
+    stage = "garment_prior"
+    _input = None
+
+    def __init__(self, config: IspSkinningConfig) -> None:
+        if config.rest_from == "isp":
+            raise ConfigError("garment_prior.rest_from=isp needs DISP weights (an ISP model), which are not "
+                              "available yet; use garment_prior.rest_from=oracle")
+        if config.rest_from not in REST_SOURCES:
+            raise ConfigError(f"garment_prior.rest_from={config.rest_from!r}; choose one of {', '.join(REST_SOURCES)}")
+        if int(config.k) < 1 or int(config.smoothing) < 0:
+            raise ConfigError(f"garment_prior: k must be >= 1 and smoothing >= 0, got k={config.k}, "
+                              f"smoothing={config.smoothing}")
+        self.k = int(config.k)
+        self.smoothing = int(config.smoothing)
+
+    def begin(self, inp) -> None:
+        self._input = inp
+
+    def _truth(self):
+        truth = getattr(self._input, "ground_truth", None)
+        if truth is None:
+            raise InputError("garment_prior=isp_skinning with rest_from=oracle uses the ground-truth rest garment; "
+                             "it needs a synthetic sample")
+        return truth
+
+    def fit(self, partial, category, body):
+        from dmap.geometry.skinning import body_skinning, skin_garment
+        from dmap.synth.body import PART_NAMES, BodyModel
+        from dmap.synth.dataset import rotation_y
+        from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
+
+        truth = self._truth()
+        params = body.params
+        if "shape" not in params or "pose" not in params:
+            raise InputError(f"garment_prior=isp_skinning needs a body estimate with 'shape' and 'pose' "
+                             f"parameters (anny), got {sorted(params)}")
+        resolution = str(np.asarray(params.get("resolution", "full")))
+        skinning = body_skinning(BodyModel(resolution), np.asarray(params["shape"], np.float64),
+                                 np.asarray(params["pose"], np.float32))
+        excluded = _NEVER + (_ARMS if category in _LOWER_BODY else ())
+        body_mask = ~np.isin(skinning.part_ids, [PART_NAMES.index(p) + 1 for p in excluded])
+
+        g = truth.garment
+        rest_vertices = np.asarray(truth.rest_vertices, np.float32)
+        posed = skin_garment(rest_vertices, g.mesh_faces, skinning, k=self.k, smoothing=self.smoothing,
+                             body_mask=body_mask)
+        angle = float(getattr(truth, "view_angle", 0.0))
+        posed = (posed @ rotation_y(angle).T).astype(np.float32)
+
+        side = np.asarray(g.panel_side).astype(np.int64)
+        rest_mesh = GarmentMeshData(g.category, rest_vertices.copy(), g.panel_uv, side, g.faces, g.vertex_of_panel)
+        posed_mesh = GarmentMeshData(g.category, posed, g.panel_uv, side, g.faces, g.vertex_of_panel)
+        _, panel_mask = truth.uv_map(partial.resolution, rest=True)
+        return PriorResult(RestGarment(np.zeros(1, np.float32), panel_mask, rest_mesh), PosedGarment(posed_mesh))
+
+
+@hookimpl
+def dmap_register_components(registry):
+    registry.add("garment_prior", "isp_skinning", IspSkinningPrior, IspSkinningConfig,
+                 "baseline (ISP): rest garment deformed by the body's linear-blend skinning")
