@@ -23,6 +23,7 @@ CONFIGS = [
      ["garment_prior=nearest_fill"]),
     ("Completion baseline, back half of the observations removed (front view only)",
      ["garment_prior=nearest_fill", "experiment=front_normal_only"]),
+    ("ISP baseline: ground-truth rest garment skinned to the body (experiment=isp_only)", ["experiment=isp_only"]),
     ("DISP prior (ground-truth mapping), front and back observed", ["garment_prior=disp"]),
     ("DISP prior (ground-truth mapping), back half removed", ["garment_prior=disp", "experiment=front_normal_only"]),
 ]
