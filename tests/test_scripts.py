@@ -1,0 +1,142 @@
+"""The DISP figure and benchmark scripts run end to end on the fixture with a tiny bundle.
+
+``examples/completion_figure.py`` and ``benchmarks/disp_prior.py`` are scripts, not modules of the
+package: they are loaded from their files and their ``main(argv)`` is called. The bundle is built
+here (not imported from ``tests/plugins/test_disp.py``, whose bundle is a pytest fixture): an ISP
+trained for a few dozen steps on the 4 fixture patterns and an untrained UV prior at R = 16, so the
+numbers are finite but meaningless.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FIXTURE = REPO / "tests" / "fixtures" / "synth"
+R = 16  # UV resolution of the tiny bundle
+FAST = ["--iterations", "8", "--grid-resolution", "24", "--threads", "1", "--device", "cpu"]
+
+
+def _load(relpath: str):
+    path = REPO / relpath
+    spec = importlib.util.spec_from_file_location(path.stem.replace("-", "_") + "_script", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def build_tiny_bundle(out_dir: Path, work: Path, isp_steps: int = 60) -> Path:
+    """A DISP bundle at R = 16: ISP briefly trained on the fixture patterns, untrained prior."""
+    import torch
+
+    from dmap.diffusion.guidance import UVNormaliser
+    from dmap.diffusion.unet import DenoiserModel, UNetConfig, save_denoiser
+    from dmap.isp.networks import ISPConfig
+    from dmap.isp.sdf import panels_from_pattern, pattern_label_names
+    from dmap.synth.dataset import load_sample
+    from dmap.train.isp import ISPGarment, ISPTrainConfig, train_isp
+    from dmap.types import CATEGORIES
+    from dmap.weights import write_bundle
+
+    torch.set_num_threads(1)
+    samples = [load_sample(FIXTURE / c / "000000.npz") for c in CATEGORIES]
+    names = pattern_label_names([s.pattern for s in samples])
+    garments = []
+    for s in samples:
+        front, back = panels_from_pattern(s.pattern, names)
+        rest_uv, rest_mask = s.uv_map(R, rest=True)
+        garments.append(ISPGarment(front, back, s.category, rest_uv, rest_mask))
+    cfg = ISPTrainConfig(
+        model=ISPConfig(latent_dim=8, width=32, depth=2, num_frequencies=4, label_names=names,
+                        categories=CATEGORIES, conditioning="embedding"),
+        steps=isp_steps, garments_per_step=4, points_per_garment=256, atlas_points_per_garment=64,
+        pool_size=1024, lr_net=5e-3, lr_latent=1e-2, log_every=isp_steps, checkpoint_every=10_000,
+        progress=False)
+    train_isp(garments, cfg, work / "isp", resume=False)
+
+    torch.manual_seed(0)
+    prior = DenoiserModel(UNetConfig(sample_size=(R, 2 * R), block_out_channels=(8, 16),
+                                     norm_num_groups=4, attention_head_dim=8))
+    maps = [s.uv_map(R) for s in samples]
+    norm = UVNormaliser.fit([m for m, _ in maps], [k for _, k in maps],
+                            [CATEGORIES.index(s.category) for s in samples])
+    save_denoiser(prior, work / "prior", metadata={"objective": "epsilon", "normaliser": norm.to_dict(),
+                                                   "uv_resolution": R})
+    files = {"isp.safetensors": work / "isp" / "isp.safetensors", "isp.json": work / "isp" / "isp.json",
+             "prior/model.safetensors": work / "prior" / "model.safetensors",
+             "prior/config.json": work / "prior" / "config.json"}
+    return write_bundle(out_dir, files, {"name": "disp-tiny", "data": "tests/fixtures/synth"})
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-tiny", tmp_path_factory.mktemp("work"))
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def test_completion_figure(bundle, tmp_path):
+    from PIL import Image
+
+    script = _load("examples/completion_figure.py")
+    out = tmp_path / "images" / "completion.png"
+    payload = script.main(["--data", str(FIXTURE), "--weights", str(bundle), "--out", str(out),
+                           "--split", "all", "--categories", "skirt", "trousers", "--steps", "2", *FAST])
+    assert out.is_file()
+    with Image.open(out) as img:
+        assert img.width > 600 and img.height > 2 * 64
+    saved = json.loads(out.with_suffix(".json").read_text())
+    assert saved == json.loads(json.dumps(payload))
+    assert [s["category"] for s in saved["samples"]] == ["skirt", "trousers"]
+    for s in saved["samples"]:
+        assert s["observed_cells"] > 0 and s["panel_cells"] > 0
+        for key in ("nearest_fill", "disp"):
+            assert _finite(s[key]["chamfer_cm"]) and s[key]["chamfer_cm"] > 0
+            assert _finite(s[key]["vertex_error_mean_cm"])
+    assert all(_finite(v) for v in saved["median_chamfer_cm"].values())
+
+
+def test_disp_prior_benchmark(bundle, tmp_path, capsys):
+    script = _load("benchmarks/disp_prior.py")
+    out = tmp_path / "bench.md"
+    table = script.main(["--data", str(FIXTURE), "--weights", str(bundle), "--split", "all",
+                         "--per-category", "1", "--categories", "shirt", "--ddim-steps", "2", "3",
+                         "--full", "--ddpm-steps", "2", "--fit-iterations", "4", "8",
+                         "--out", str(out), "--json", str(tmp_path / "bench.json"), *FAST])
+    assert table in capsys.readouterr().out
+    assert out.read_text() == table
+    lines = table.splitlines()
+    assert any(line.startswith("Machine:") and "torch" in line and "threads" in line for line in lines)
+    rows = [line for line in lines if line.startswith("| ") and not line.startswith("| setting")]
+    settings = [r.split("|")[1].strip() for r in rows]
+    assert settings == ["DDPM 2, exact", "DDPM 2, Jacobian-free", "DDIM 2, exact", "DDIM 2, Jacobian-free",
+                        "DDIM 3, exact", "DDIM 3, Jacobian-free", "latent fit 4 it.", "latent fit 8 it."]
+    data = json.loads((tmp_path / "bench.json").read_text())
+    for row in data["rows"]:
+        assert _finite(row["seconds"]) and row["seconds"] > 0
+        if row["kind"] == "sampler":
+            for key in ("chamfer_cm", "iou", "normal_consistency"):
+                assert _finite(row[key])
+            assert 0 <= row["iou"] <= 1
+        assert _finite(row["panel_iou"])
+
+
+@pytest.mark.parametrize("relpath", ["examples/completion_figure.py", "benchmarks/disp_prior.py"])
+def test_missing_bundle_is_a_one_line_error(relpath, tmp_path):
+    from dmap.errors import ModelFileError
+
+    script = _load(relpath)
+    argv = ["--data", str(FIXTURE), "--weights", str(tmp_path / "nowhere"), "--split", "all", "--device", "cpu"]
+    if relpath.startswith("examples"):
+        argv += ["--out", str(tmp_path / "x.png")]
+    with pytest.raises(ModelFileError, match="no DISP weights at") as e:
+        script.main(argv)
+    assert "\n" not in str(e.value)
+    assert not (tmp_path / "x.png").exists()
