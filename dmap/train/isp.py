@@ -266,6 +266,7 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
     pool_uv, pool_sdf, pool_lab = _build_pool(dataset, config, mcfg.num_labels)
     atlas_rows, atlas_counts = _build_atlas_targets(dataset, mean, scale, mcfg.categories)
     has_atlas = bool((atlas_counts > 0).any())
+    atlas_ids = torch.nonzero(atlas_counts > 0).flatten()
     n_garments = len(dataset)
     b = min(config.garments_per_step, n_garments)
     delta = config.sdf_clamp
@@ -299,13 +300,13 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
                 loss_label = sdf.new_zeros(())
             loss_atlas = sdf.new_zeros(())
             if has_atlas and config.weight_atlas > 0:
-                counts = atlas_counts[gids]
-                ok = counts > 0
-                if bool(ok.any()):
-                    g_ok = gids[ok]
+                # the atlas batch is drawn from the garments that have rest positions, apart from
+                # the pattern batch: pattern-only garments would otherwise crowd it out
+                g_ok = atlas_ids[torch.randint(0, len(atlas_ids), (b,), generator=gen)]
+                if len(g_ok):
                     m = config.atlas_points_per_garment
                     r = torch.rand((len(g_ok), m), generator=gen)
-                    aidx = (r * counts[ok, None]).long()
+                    aidx = (r * atlas_counts[g_ok, None]).long()
                     rows = atlas_rows[g_ok[:, None], aidx].reshape(-1, 6)
                     za = model.latents(g_ok).repeat_interleave(m, dim=0)
                     cat_a = model.garment_category[g_ok].repeat_interleave(m)
