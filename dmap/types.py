@@ -54,6 +54,16 @@ class ImageInput:
 
     def __post_init__(self) -> None:
         check_array("ImageInput", "image", self.image, (3, "H", "W"), "float")
+        from dmap._checks import to_numpy
+
+        values = to_numpy(self.image)
+        if values.size and (values.min() < -1e-3 or values.max() > 1.0 + 1e-3):
+            from dmap.errors import InputError
+
+            raise InputError(
+                f"ImageInput.image values span [{values.min():.3g}, {values.max():.3g}]; "
+                "give an RGB image scaled to [0, 1]"
+            )
         if self.category is not None:
             check_choice("ImageInput", "category", self.category, CATEGORIES)
 
