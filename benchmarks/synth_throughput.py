@@ -30,7 +30,8 @@ def _report(rows: list[dict]) -> None:
     print("| category | n | vertices | " + " | ".join(f"{k} (s)" for k in keys) + " | samples/h/core |")
     print("|---|---|---|" + "---|" * len(keys) + "---|")
     for cat, rs in sorted(by_cat.items()) + [("all", rows)]:
-        med = {k: statistics.median(r[k] for r in rs if k in r) for k in keys}
+        med = {k: (statistics.median(r[k] for r in rs if k in r) if any(k in r for r in rs) else float("nan"))
+               for k in keys}
         verts = int(statistics.median(r["vertices"] for r in rs))
         print(f"| {cat} | {len(rs)} | {verts} | " + " | ".join(f"{med[k]:.2f}" for k in keys)
               + f" | {3600.0 / med['total']:.0f} |")
@@ -46,7 +47,7 @@ def from_dataset(root: str, max_render: int) -> None:
         sec = s.info.get("seconds", {})
         row = {"category": cat, "vertices": s.info.get("num_vertices", len(s.posed_vertices)),
                "pattern": sec.get("pattern", np.nan), "drape": sec.get("drape", np.nan)}
-        if i < max_render:
+        if i % max(1, len(ds) // max(1, max_render)) == 0:  # time rendering on a spread of samples
             t0 = time.perf_counter()
             _ = s.renders
             row["render"] = time.perf_counter() - t0
@@ -89,7 +90,7 @@ def main() -> None:
     g.add_argument("--body-resolution", default="full")
     d = sub.add_parser("dataset")
     d.add_argument("root")
-    d.add_argument("--max-render", type=int, default=20)
+    d.add_argument("--max-render", type=int, default=20, help="about this many samples are rendered for timing")
     args = parser.parse_args()
     if args.mode == "generate":
         generate(args.per_category, args.body_resolution)
