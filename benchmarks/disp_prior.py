@@ -40,6 +40,8 @@ from typing import Sequence
 
 import numpy as np
 
+from dmap.evaluate import choose_samples
+
 REPO = Path(__file__).resolve().parents[1]
 GUIDANCE = (("exact", "exact"), ("jacobian_free", "Jacobian-free"))
 
@@ -66,22 +68,6 @@ def machine_line(device: str) -> str:
             f"torch {torch.__version__}, Python {platform.python_version()}, device {dev}")
 
 
-def choose_samples(data: str, split: str, per_category: int, categories: Sequence[str] | None = None):
-    """The first ``per_category`` samples of each category in ``split`` (``all``: every split)."""
-    from dmap.errors import InputError
-    from dmap.synth.dataset import SyntheticDataset
-
-    ds = SyntheticDataset(data, categories, None if split == "all" else split)
-    chosen, count = [], {}
-    for i, (cat, _, _) in enumerate(ds.items):
-        if per_category and count.get(cat, 0) >= per_category:
-            continue
-        count[cat] = count.get(cat, 0) + 1
-        chosen.append(i)
-    if not chosen:
-        raise InputError(f"no samples in {data} for split {split!r}; generate more with dmap-synth "
-                         "or use --split all")
-    return [ds[i] for i in chosen]
 
 
 def observe(samples, resolution: int, use_back_view: bool = True):

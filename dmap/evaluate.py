@@ -30,6 +30,29 @@ class SampleResult:
     seconds: float
 
 
+def choose_samples(data: str | Path, split: str, per_category: int = 0,
+                   categories: Sequence[str] | None = None) -> list[Any]:
+    """The first ``per_category`` samples (0: all) of each category in ``split`` (``all``: every split).
+
+    Raises:
+        InputError: no sample matches.
+    """
+    from dmap.errors import InputError
+    from dmap.synth.dataset import SyntheticDataset
+
+    ds = SyntheticDataset(data, categories, None if split == "all" else split)
+    chosen, count = [], {}
+    for i, (cat, _, _) in enumerate(ds.items):
+        if per_category and count.get(cat, 0) >= per_category:
+            continue
+        count[cat] = count.get(cat, 0) + 1
+        chosen.append(i)
+    if not chosen:
+        raise InputError(f"no samples in {data} for split {split!r}; generate more with dmap-synth "
+                         "or use --split all")
+    return [ds[i] for i in chosen]
+
+
 def evaluate_pipeline(pipeline: Any, samples: Sequence[Any], log: Callable[[str], None] | None = None) -> list[SampleResult]:
     """Reconstruct every sample with ``pipeline`` and score it against its ground truth."""
     out = []

@@ -39,29 +39,19 @@ def main(argv: Sequence[str] | None = None) -> None:
         from omegaconf import OmegaConf
 
         from dmap.cli.config import component_config, compose, require_values, store_configs
-        from dmap.errors import InputError
-        from dmap.evaluate import evaluate_pipeline, markdown_table, summarise, write_results
+        from dmap.evaluate import choose_samples, evaluate_pipeline, markdown_table, summarise, write_results
         from dmap.pipeline import Pipeline, PipelineSettings
         from dmap.registry import STAGES
-        from dmap.synth.dataset import SyntheticDataset
 
         register_resolvers()
         registry = store_configs()
         cfg = compose("reconstruct", overrides, registry)
         require_values(cfg, list(STAGES))
-        ds = SyntheticDataset(args.data, args.categories, None if args.split == "all" else args.split)
-        chosen, count = [], {}
-        for i, (cat, _, _) in enumerate(ds.items):
-            if args.per_category and count.get(cat, 0) >= args.per_category:
-                continue
-            count[cat] = count.get(cat, 0) + 1
-            chosen.append(i)
-        if not chosen:
-            raise InputError(f"no samples in {args.data} for split {args.split!r}; generate more with dmap-synth")
+        samples = choose_samples(args.data, args.split, args.per_category, args.categories)
         configs = {s: component_config(cfg[s], registry, s) for s in STAGES}
         settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True))
         pipeline = Pipeline.from_configs(configs, settings, registry)
-        results = evaluate_pipeline(pipeline, (ds[i] for i in chosen), log=lambda s: print(s, file=sys.stderr))
+        results = evaluate_pipeline(pipeline, samples, log=lambda s: print(s, file=sys.stderr))
         title = args.title or (" ".join(overrides) or "defaults")
         chosen_cfg = {s: cfg[s].name for s in STAGES}
         chosen_cfg["pipeline"] = OmegaConf.to_container(cfg.pipeline)
