@@ -39,27 +39,14 @@ def nearest_fill(partial_uv: np.ndarray, partial_mask: np.ndarray, panel_mask: n
         panel_mask: ``(2, R, R)`` bool, cells to fill (M).
 
     Returns:
-        ``(2, 3, R, R)`` float32 with the sentinel -1 outside ``panel_mask``.
+        ``(2, 3, R, R)`` float32 with the sentinel -1 outside ``panel_mask``
+        (``dmap.geometry.uvmap.fill_nearest``).
     """
-    from scipy.spatial import cKDTree
+    from dmap.geometry.uvmap import fill_nearest
 
-    observed = np.asarray(partial_mask, bool)
-    if not observed.any():
+    if not np.asarray(partial_mask, bool).any():
         raise InputError("partial UV map is empty: nothing to fill from")
-    R = observed.shape[-1]
-    out = np.full((2, 3, R, R), -1.0, np.float32)
-    ii, jj = np.mgrid[0:R, 0:R]
-    for p in range(2):
-        src = observed[p] if observed[p].any() else observed[1 - p]
-        src_panel = p if observed[p].any() else 1 - p
-        tree = cKDTree(np.stack([ii[src], jj[src]], axis=1))
-        tgt = np.asarray(panel_mask[p], bool)
-        _, idx = tree.query(np.stack([ii[tgt], jj[tgt]], axis=1))
-        values = partial_uv[src_panel][:, src][:, idx]
-        out[p][:, tgt] = values
-        keep = observed[p] & tgt
-        out[p][:, keep] = partial_uv[p][:, keep]
-    return out
+    return fill_nearest(partial_uv, partial_mask, panel_mask)
 
 
 class NearestFillPrior:

@@ -47,6 +47,7 @@ _SAMPLERS = ("ddim", "ddpm")
 _GUIDANCE = ("exact", "jacobian_free")
 _OUTPUT_MASKS = ("panel", "intersect", "predicted")
 _INITS = ("mean", "iou", "objective")
+_STARTS = ("noise", "nearest_fill")
 _DEVICES = ("auto", "cpu", "cuda")
 STEP_NAMES = ("latent_fit", "rest_mesh", "uv_completion", "posed_mesh")
 """Keys of :attr:`DISPPrior.timings`, the four steps of the module docstring."""
@@ -80,6 +81,12 @@ class DISPConfig:
             reads its own cell; ``"predicted"`` (the prior's own mask channel) or ``"intersect"``
             leave holes wherever the prior's mask disagrees with ``M``, and the vertices there
             would fall back to the nearest filled cell, flattening the garment.
+        start: ``"noise"`` (the paper: reverse diffusion from pure noise) or ``"nearest_fill"``
+            (SDEdit: U~ completed by nearest-neighbour filling inside ``M``, noised to
+            ``strength * T``, then the remaining sampler steps with the same guidance).
+        strength: fraction of the schedule run from the ``"nearest_fill"`` start.
+        keep_observed: replace ``U^`` by ``U~`` on the observed cells after sampling (data
+            consistency, not in the paper; default off).
         seed: seed of the sampler's noise.
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
         threads: torch CPU threads (0 = leave torch's setting).
@@ -101,6 +108,9 @@ class DISPConfig:
     rho: float = 0.0
     normalise_step: bool = False
     output_mask: str = "panel"
+    start: str = "noise"
+    strength: float = 0.5
+    keep_observed: bool = False
     seed: int = 0
     device: str = "auto"
     threads: int = 0
@@ -113,7 +123,8 @@ def _get(cfg: Any, key: str) -> Any:
 def _check_config(cfg: Any) -> None:
     """One-line ConfigError for an invalid setting."""
     for key, choices in (("sampler", _SAMPLERS), ("guidance_mode", _GUIDANCE),
-                         ("output_mask", _OUTPUT_MASKS), ("init", _INITS), ("device", _DEVICES)):
+                         ("output_mask", _OUTPUT_MASKS), ("init", _INITS), ("device", _DEVICES),
+                         ("start", _STARTS)):
         value = _get(cfg, key)
         if value not in choices:
             raise ConfigError(f"garment_prior.{key}={value!r} is not one of {', '.join(choices)}")
@@ -124,6 +135,8 @@ def _check_config(cfg: Any) -> None:
     for key in ("lr", "lambda_area", "lambda_z", "rho", "eta"):
         if not float(_get(cfg, key)) >= 0:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= 0")
+    if not 0 < float(_get(cfg, "strength")) <= 1:
+        raise ConfigError(f"garment_prior.strength={_get(cfg, 'strength')} must be in (0, 1]")
 
 
 def _missing_weights(location: str) -> ModelFileError:
@@ -397,7 +410,8 @@ class DISPPrior:
             eta=float(_get(cfg, "eta")), guidance_mode=str(_get(cfg, "guidance_mode")),
             rho=None if rho == 0 else rho, normalise_step=bool(_get(cfg, "normalise_step")),
             seed=int(_get(cfg, "seed")), output_mask=str(_get(cfg, "output_mask")),
-            return_guidance=True)
+            start=str(_get(cfg, "start")), strength=float(_get(cfg, "strength")),
+            keep_observed=bool(_get(cfg, "keep_observed")), return_guidance=True)
         self.last_guidance = guidance
         uv_map = uv_map.numpy().astype(np.float32)
         uv_mask = uv_mask.numpy().astype(bool)

@@ -430,6 +430,9 @@ def complete_uv_map(
     reduction: Literal["mean", "sum"] = "mean",
     seed: int = 0,
     output_mask: Literal["predicted", "intersect", "panel"] = "predicted",
+    start: Literal["noise", "nearest_fill"] = "noise",
+    strength: float = 1.0,
+    keep_observed: bool = False,
     progress: bool = False,
     return_guidance: bool = False,
 ):
@@ -456,7 +459,16 @@ def complete_uv_map(
             ``> 0``, what the prior generates; the authors' code thresholds it alone too),
             ``"intersect"`` (predicted and ``M``), or ``"panel"`` (``M`` itself, positions read from
             the sample everywhere inside ``M`` -- useful when a mesh will be sampled at the ISP pattern
-            vertices).
+            vertices). With ``"panel"``, cells of ``M`` that the sample itself marks empty (its
+            positions there are drawn towards the sentinel, not the garment) take the position of the
+            nearest cell that both masks keep (``dmap.geometry.uvmap.fill_nearest``).
+        start: ``"noise"`` (the paper: reverse diffusion from pure noise) or ``"nearest_fill"``:
+            partial reverse diffusion (SDEdit) from U~ completed by nearest-neighbour filling inside
+            ``M`` (or ``M~`` without a panel mask), noised to ``strength * T``.
+        strength: Fraction of the schedule run from the ``"nearest_fill"`` start (ignored for
+            ``"noise"``).
+        keep_observed: Replace the result by ``U~`` on the observed cells (inpainting-style data
+            consistency; not in the paper, where the observations act only through the guidance).
         progress: Show a tqdm bar.
         return_guidance: Also return the :class:`DISPGuidance` (its ``history`` holds ``L`` per step).
 
@@ -468,8 +480,9 @@ def complete_uv_map(
     guidance = DISPGuidance(partial_uv, partial_mask, panel_mask, cat, normaliser,
                             rho=0.0 if rho is None else rho, mode=guidance_mode,
                             normalise_step=normalise_step, reduction=reduction)
-    if rho is None:
-        guidance.rho = default_rho(steps, guidance.num_observed)
+    if rho is None:  # the steps that actually run: all of them, or the last strength * steps
+        run = steps if start != "nearest_fill" else max(1, round(steps * float(strength)))
+        guidance.rho = default_rho(run, guidance.num_observed)
     cfg = getattr(model, "config", None)
     if cfg is not None and (cfg.in_channels != 4 or cfg.cond_channels != 0):
         raise ValueError(f"complete_uv_map: the prior must take 4 channels and no conditions, got "
@@ -477,11 +490,24 @@ def complete_uv_map(
     model_category = cat if cfg is None or cfg.num_class_embeds is not None else None
     r = guidance.resolution
     device = next(model.parameters()).device
+    if start not in ("noise", "nearest_fill"):
+        raise ValueError(f"complete_uv_map: start {start!r} not in ['nearest_fill', 'noise']")
+    observed_np = np.asarray(_as_tensor(partial_mask, None).bool()) & np.isfinite(
+        np.asarray(_as_tensor(partial_uv))).all(1)
+    panel_np = None if panel_mask is None else np.asarray(_as_tensor(panel_mask, None).bool())
+    x_start = None
+    if start == "nearest_fill":
+        from dmap.geometry.uvmap import fill_nearest
+
+        region = observed_np if panel_np is None else panel_np | observed_np
+        filled = fill_nearest(np.nan_to_num(np.asarray(_as_tensor(partial_uv))), observed_np, region)
+        x_start = normaliser.encode(filled, region, cat)[None].to(device)
     gen = torch.Generator().manual_seed(int(seed))
     x_T = torch.randn((1, 4, r, 2 * r), generator=gen)
     x0 = sample(model, schedule=schedule,
                 sampler=SamplerConfig(kind=sampler, num_steps=steps, eta=eta),
                 category=model_category, guidance=guidance, generator=gen, x_T=x_T.to(device),
+                x_start=x_start, strength=strength if x_start is not None else 1.0,
                 progress=progress)[0].float().cpu()
     predicted = network_to_uv_layout(x0)[:, 3] > 0  # (2, R, R)
     if output_mask == "predicted":
@@ -495,6 +521,15 @@ def complete_uv_map(
         raise ValueError(f"complete_uv_map: output_mask {output_mask!r} not in "
                          "['intersect', 'panel', 'predicted']")
     uv, mask = normaliser.decode(x0, cat, mask=mask)
+    if output_mask == "panel":
+        from dmap.geometry.uvmap import fill_nearest
+
+        valid = predicted & mask
+        if bool(valid.any()) and bool((mask & ~predicted).any()):
+            uv = torch.from_numpy(fill_nearest(uv.numpy(), valid.numpy(), mask.numpy()))
+    if keep_observed:
+        paste = torch.from_numpy(observed_np) & mask
+        uv = torch.where(paste.unsqueeze(1), _as_tensor(partial_uv), uv)
     if return_guidance:
         return uv, mask, guidance
     return uv, mask

@@ -101,6 +101,8 @@ def sample(
     guidance: Guidance | None = None,
     generator: torch.Generator | None = None,
     x_T: torch.Tensor | None = None,
+    x_start: torch.Tensor | None = None,
+    strength: float = 1.0,
     progress: bool = False,
 ) -> torch.Tensor:
     """Draw samples ``x_0`` from ``model`` by reverse diffusion.
@@ -116,6 +118,12 @@ def sample(
         guidance: Optional guidance callback (see :class:`Guidance`).
         generator: Random generator for the initial noise and the stochastic steps.
         x_T: Initial noise ``(B, C, H, W)``; drawn from ``generator`` when ``None``.
+        x_start: A clean starting guess ``x_0`` ``(B, C, H, W)`` for partial reverse diffusion
+            (SDEdit, Meng et al. 2022): it is noised to the first sampler timestep ``t0`` below
+            ``strength * T`` with ``x_T`` as the noise, ``x_t0 = sqrt(ab) x_start + sqrt(1 - ab) x_T``,
+            and only the sampler steps from ``t0`` down run. ``None``: start from pure noise.
+        strength: Fraction of the schedule to run when ``x_start`` is given (1 = all of it, i.e.
+            ``x_start`` barely matters; 0.3 = keep most of it). Ignored without ``x_start``.
         progress: Show a tqdm bar.
 
     Returns:
@@ -140,12 +148,23 @@ def sample(
 
     scheduler = schedule.make_scheduler(sampler.kind, timestep_spacing=sampler.timestep_spacing)
     scheduler.set_timesteps(min(sampler.num_steps, schedule.num_train_timesteps))
+    timesteps = scheduler.timesteps.tolist()
+    if x_start is not None:
+        if not 0.0 < float(strength) <= 1.0:
+            raise ValueError(f"sample: strength must be in (0, 1], got {strength}")
+        if tuple(x_start.shape) != tuple(x.shape):
+            raise ValueError(f"sample: x_start {tuple(x_start.shape)} and x_T {tuple(x.shape)} differ in shape")
+        limit = float(strength) * schedule.num_train_timesteps
+        kept = [t for t in timesteps if t < limit] or timesteps[-1:]
+        timesteps = kept
+        ab0 = schedule.alpha_bar(timesteps[0]).to(device=device, dtype=dtype)
+        x = ab0.sqrt() * x_start.to(device=device, dtype=dtype) + (1 - ab0).sqrt() * x
     step_kwargs = {"eta": sampler.eta} if sampler.kind == "ddim" else {}
     with_grad = guidance is not None and guidance.requires_model_grad
     was_training = model.training
     model.eval()
     try:
-        for t in tqdm(scheduler.timesteps.tolist(), disable=not progress, desc=f"{sampler.kind} sampling",
+        for t in tqdm(timesteps, disable=not progress, desc=f"{sampler.kind} sampling",
                       leave=False):
             x_t, eps = _eval_model(model, x, t, cond, category, with_grad)
             # diffusers draws the step noise on the generator's device: keep it there and move after.

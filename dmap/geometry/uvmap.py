@@ -143,6 +143,47 @@ def rasterize_uv_map(
     return uv_map, mask
 
 
+def fill_nearest(uv_map: np.ndarray, valid: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Fill the cells of ``target`` that are not ``valid`` from the nearest valid cell.
+
+    Distances are in cells of the same panel; a panel with no valid cell borrows from the other
+    panel at the same ``(u, v)`` (front and back share their side seams there). Valid cells inside
+    ``target`` keep their own value; everything outside ``target`` becomes the sentinel.
+
+    Args:
+        uv_map: ``(2, 3, R, R)`` positions (values outside ``valid`` are ignored).
+        valid: ``(2, R, R)`` bool, the cells to copy from.
+        target: ``(2, R, R)`` bool, the cells the result must fill.
+
+    Returns:
+        ``(2, 3, R, R)`` float32.
+
+    Raises:
+        ValueError: no valid cell at all.
+    """
+    from scipy.spatial import cKDTree
+
+    uv_map = np.asarray(uv_map, dtype=np.float32)
+    valid = np.asarray(valid, dtype=bool)
+    target = np.asarray(target, dtype=bool)
+    if not valid.any():
+        raise ValueError("fill_nearest: the UV map has no valid cell to fill from")
+    R = valid.shape[-1]
+    out = np.full((2, 3, R, R), SENTINEL, np.float32)
+    ii, jj = np.mgrid[0:R, 0:R]
+    for p in range(2):
+        tgt = target[p]
+        if not tgt.any():
+            continue
+        src_panel = p if valid[p].any() else 1 - p
+        src = valid[src_panel]
+        _, idx = cKDTree(np.stack([ii[src], jj[src]], axis=1)).query(np.stack([ii[tgt], jj[tgt]], axis=1))
+        out[p][:, tgt] = uv_map[src_panel][:, src][:, idx]
+        keep = valid[p] & tgt
+        out[p][:, keep] = uv_map[p][:, keep]
+    return out
+
+
 def _mask_of(uv_map: np.ndarray) -> np.ndarray:
     return ~np.all(uv_map == SENTINEL, axis=1)
 

@@ -250,6 +250,35 @@ class TestGuidance:
         assert np.mean(err_g) < ratio * np.mean(err_u), (err_g, err_u)
 
 
+    def test_keep_observed_and_panel_fill(self, toy_prior):
+        """keep_observed copies U~ onto M~; output_mask=panel leaves no sentinel inside M."""
+        res, norm, mask, _ = toy_prior
+        gt = toy_maps(1, 2)[0][0]
+        partial, pm = _half_observed(gt, mask)
+        panel = mask.copy()
+        panel[:, 0, :] = True  # a row the toy prior never generates: its mask channel says empty there
+        uv, m = complete_uv_map(res.model, partial, pm, panel, 0, norm, steps=10, output_mask="panel",
+                                keep_observed=True)
+        assert (m.numpy() == panel).all()
+        inside = uv.permute(0, 2, 3, 1)[m]
+        assert not (inside == -1).all(-1).any()
+        np.testing.assert_allclose(uv[0].numpy()[:, pm[0]], gt[0][:, pm[0]], atol=1e-6)
+
+    def test_nearest_fill_start_stays_near_its_start(self, toy_prior):
+        """SDEdit from the nearest-fill completion: a small strength keeps the observed front."""
+        res, norm, mask, _ = toy_prior
+        gt = toy_maps(1, 3)[0][0]
+        partial, pm = _half_observed(gt, mask)
+        errs = {}
+        for strength in (0.05, 1.0):
+            uv, m = complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=20, rho=0.0,
+                                    start="nearest_fill", strength=strength, output_mask="panel")
+            errs[strength] = np.abs(uv[0].numpy()[:, pm[0]] - gt[0][:, pm[0]]).mean()
+        assert errs[0.05] < 0.5 * errs[1.0], errs  # measured 0.038 vs 0.19
+        with pytest.raises(ValueError, match="strength"):
+            sample(res.model, (1, 4, R, 2 * R), x_start=torch.zeros(1, 4, R, 2 * R), strength=0.0)
+
+
 # ----------------------------------------------------------------------------- training
 class TestTraining:
     def test_log_checkpoint_and_resume(self, toy_prior, tmp_path):

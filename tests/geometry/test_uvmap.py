@@ -146,3 +146,22 @@ def test_network_layout_round_trip():
     ub, mb = from_network_layout(xb)
     np.testing.assert_array_equal(ub[1].numpy(), uv_map)
     np.testing.assert_array_equal(mb[0].numpy(), mask)
+
+
+def test_fill_nearest_copies_nearest_valid_cell_and_borrows_across_panels():
+    from dmap.geometry.uvmap import fill_nearest
+
+    R = 6
+    uv = np.full((2, 3, R, R), -1.0, np.float32)
+    valid = np.zeros((2, R, R), bool)
+    uv[0, :, 1, 1], valid[0, 1, 1] = (1.0, 2.0, 3.0), True
+    uv[0, :, 4, 4], valid[0, 4, 4] = (4.0, 5.0, 6.0), True
+    target = np.zeros((2, R, R), bool)
+    target[:, 0, 0] = target[:, 5, 5] = target[0, 1, 1] = True
+    out = fill_nearest(uv, valid, target)
+    np.testing.assert_array_equal(out[0, :, 0, 0], (1, 2, 3))
+    np.testing.assert_array_equal(out[0, :, 5, 5], (4, 5, 6))
+    np.testing.assert_array_equal(out[1, :, 5, 5], (4, 5, 6))  # back has nothing: borrows the front
+    assert (out.transpose(0, 2, 3, 1)[~target] == -1).all()
+    with pytest.raises(ValueError, match="no valid cell"):
+        fill_nearest(uv, np.zeros_like(valid), target)
