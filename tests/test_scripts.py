@@ -1,10 +1,9 @@
 """The DISP figure and benchmark scripts run end to end on the fixture with a tiny bundle.
 
 ``examples/completion_figure.py`` and ``benchmarks/disp_prior.py`` are scripts, not modules of the
-package: they are loaded from their files and their ``main(argv)`` is called. The bundle is built
-here (not imported from ``tests/plugins/test_disp.py``, whose bundle is a pytest fixture): an ISP
-trained for a few dozen steps on the 4 fixture patterns and an untrained UV prior at R = 16, so the
-numbers are finite but meaningless.
+package: they are loaded from their files and their ``main(argv)`` is called. The bundle
+(``tests/tiny_bundle.py``) is an ISP trained for a few dozen steps on the 4 fixture patterns and an
+untrained UV prior at R = 16, so the numbers are finite but meaningless.
 """
 
 from __future__ import annotations
@@ -15,6 +14,7 @@ import math
 from pathlib import Path
 
 import pytest
+from tiny_bundle import build_tiny_bundle
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "fixtures" / "synth"
@@ -30,52 +30,9 @@ def _load(relpath: str):
     return module
 
 
-def build_tiny_bundle(out_dir: Path, work: Path, isp_steps: int = 60) -> Path:
-    """A DISP bundle at R = 16: ISP briefly trained on the fixture patterns, untrained prior."""
-    import torch
-
-    from dmap.diffusion.guidance import UVNormaliser
-    from dmap.diffusion.unet import DenoiserModel, UNetConfig, save_denoiser
-    from dmap.isp.networks import ISPConfig
-    from dmap.isp.sdf import panels_from_pattern, pattern_label_names
-    from dmap.synth.dataset import load_sample
-    from dmap.train.isp import ISPGarment, ISPTrainConfig, train_isp
-    from dmap.types import CATEGORIES
-    from dmap.weights import write_bundle
-
-    torch.set_num_threads(1)
-    samples = [load_sample(FIXTURE / c / "000000.npz") for c in CATEGORIES]
-    names = pattern_label_names([s.pattern for s in samples])
-    garments = []
-    for s in samples:
-        front, back = panels_from_pattern(s.pattern, names)
-        rest_uv, rest_mask = s.uv_map(R, rest=True)
-        garments.append(ISPGarment(front, back, s.category, rest_uv, rest_mask))
-    cfg = ISPTrainConfig(
-        model=ISPConfig(latent_dim=8, width=32, depth=2, num_frequencies=4, label_names=names,
-                        categories=CATEGORIES, conditioning="embedding"),
-        steps=isp_steps, garments_per_step=4, points_per_garment=256, atlas_points_per_garment=64,
-        pool_size=1024, lr_net=5e-3, lr_latent=1e-2, log_every=isp_steps, checkpoint_every=10_000,
-        progress=False)
-    train_isp(garments, cfg, work / "isp", resume=False)
-
-    torch.manual_seed(0)
-    prior = DenoiserModel(UNetConfig(sample_size=(R, 2 * R), block_out_channels=(8, 16),
-                                     norm_num_groups=4, attention_head_dim=8))
-    maps = [s.uv_map(R) for s in samples]
-    norm = UVNormaliser.fit([m for m, _ in maps], [k for _, k in maps],
-                            [CATEGORIES.index(s.category) for s in samples])
-    save_denoiser(prior, work / "prior", metadata={"objective": "epsilon", "normaliser": norm.to_dict(),
-                                                   "uv_resolution": R})
-    files = {"isp.safetensors": work / "isp" / "isp.safetensors", "isp.json": work / "isp" / "isp.json",
-             "prior/model.safetensors": work / "prior" / "model.safetensors",
-             "prior/config.json": work / "prior" / "config.json"}
-    return write_bundle(out_dir, files, {"name": "disp-tiny", "data": "tests/fixtures/synth"})
-
-
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-tiny", tmp_path_factory.mktemp("work"))
+    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-tiny", tmp_path_factory.mktemp("work"), R)
 
 
 def _finite(x) -> bool:

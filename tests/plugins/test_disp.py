@@ -12,15 +12,14 @@ import pytest
 
 from dmap.errors import ConfigError, InputError, ModelFileError, NumericalError
 from dmap.types import CATEGORIES, GarmentMeshData
+from tiny_bundle import build_tiny_bundle, fixture_samples
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "synth"
 R = 32  # UV resolution of the tiny bundle
 
 
 def _samples():
-    from dmap.synth.dataset import load_sample
-
-    return [load_sample(FIXTURE / c / "000000.npz") for c in CATEGORIES]
+    return fixture_samples()
 
 
 def _fast_config(bundle, **kw):
@@ -34,48 +33,10 @@ def _fast_config(bundle, **kw):
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    """A DISP bundle: an ISP briefly trained on the 4 fixture patterns and an untrained UV prior."""
-    import torch
-
-    from dmap.diffusion.guidance import UVNormaliser
-    from dmap.diffusion.unet import DenoiserModel, UNetConfig, save_denoiser
-    from dmap.isp.networks import ISPConfig
-    from dmap.isp.sdf import panels_from_pattern, pattern_label_names
-    from dmap.train.isp import ISPGarment, ISPTrainConfig, train_isp
-    from dmap.weights import write_bundle
-
-    torch.set_num_threads(1)
-    work = tmp_path_factory.mktemp("disp_work")
-    samples = _samples()
-    names = pattern_label_names([s.pattern for s in samples])
-    garments = []
-    for s in samples:
-        front, back = panels_from_pattern(s.pattern, names)
-        rest_uv, rest_mask = s.uv_map(R, rest=True)
-        garments.append(ISPGarment(front, back, s.category, rest_uv, rest_mask))
-    cfg = ISPTrainConfig(
-        model=ISPConfig(latent_dim=8, width=64, depth=3, num_frequencies=4, label_names=names,
-                        categories=CATEGORIES, conditioning="embedding"),
-        steps=150, garments_per_step=4, points_per_garment=512, atlas_points_per_garment=128,
-        pool_size=4096, lr_net=3e-3, lr_latent=1e-2, log_every=50, checkpoint_every=10_000,
-        progress=False)
-    train_isp(garments, cfg, work / "isp", resume=False)
-
-    torch.manual_seed(0)
-    prior = DenoiserModel(UNetConfig(sample_size=(R, 2 * R), block_out_channels=(16, 32),
-                                     norm_num_groups=8, attention_head_dim=8))
-    maps = [s.uv_map(R) for s in samples]
-    norm = UVNormaliser.fit([m for m, _ in maps], [k for _, k in maps],
-                            [CATEGORIES.index(s.category) for s in samples])
-    save_denoiser(prior, work / "prior", metadata={"objective": "epsilon", "normaliser": norm.to_dict()})
-    (work / "normaliser.json").write_text(
-        '{"normaliser": %s, "uv_resolution": %d}' % (__import__("json").dumps(norm.to_dict()), R))
-    files = {"isp.safetensors": work / "isp" / "isp.safetensors", "isp.json": work / "isp" / "isp.json",
-             "prior/model.safetensors": work / "prior" / "model.safetensors",
-             "prior/config.json": work / "prior" / "config.json",
-             "prior/normaliser.json": work / "normaliser.json"}
-    return write_bundle(tmp_path_factory.mktemp("bundles") / "disp-tiny", files,
-                        {"name": "disp-tiny", "data": "tests/fixtures/synth"})
+    """A DISP bundle at R = 32 (tests/tiny_bundle.py), its normaliser in prior/normaliser.json."""
+    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-tiny",
+                             tmp_path_factory.mktemp("disp_work"), R, isp_steps=150, isp_width=64,
+                             isp_depth=3, prior_channels=(16, 32), normaliser_file=True)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,85 @@
+"""Builds the tiny DISP weight bundles of the tests (imported by test modules; not a test itself).
+
+An ISP briefly trained on the 4 fixture patterns and an untrained UV prior: every number that comes
+out of such a bundle is finite but meaningless, which is what tests of plumbing, errors and scripts
+need.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
+
+
+def fixture_samples():
+    """One fixture sample per category, in ``dmap.types.CATEGORIES`` order."""
+    from dmap.synth.dataset import load_sample
+    from dmap.types import CATEGORIES
+
+    return [load_sample(FIXTURE / c / "000000.npz") for c in CATEGORIES]
+
+
+def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: int = 60,
+                      isp_width: int = 32, isp_depth: int = 2, prior_channels: tuple[int, int] = (8, 16),
+                      normaliser_file: bool = False) -> Path:
+    """Write a DISP bundle to ``out_dir`` (scratch files go to ``work``).
+
+    Args:
+        out_dir: bundle folder.
+        work: scratch folder for the training runs.
+        resolution: ``R`` of the UV maps.
+        isp_steps, isp_width, isp_depth: size and training length of the ISP.
+        prior_channels: ``block_out_channels`` of the (untrained) prior UNet.
+        normaliser_file: record the normaliser and ``R`` in ``prior/normaliser.json`` (the other
+            accepted place) instead of the prior's metadata.
+
+    Returns:
+        The bundle folder.
+    """
+    import torch
+
+    from dmap.diffusion.guidance import UVNormaliser
+    from dmap.diffusion.unet import DenoiserModel, UNetConfig, save_denoiser
+    from dmap.isp.networks import ISPConfig
+    from dmap.isp.sdf import panels_from_pattern, pattern_label_names
+    from dmap.train.isp import ISPGarment, ISPTrainConfig, train_isp
+    from dmap.types import CATEGORIES
+    from dmap.weights import write_bundle
+
+    torch.set_num_threads(1)
+    samples = fixture_samples()
+    names = pattern_label_names([s.pattern for s in samples])
+    garments = []
+    for s in samples:
+        front, back = panels_from_pattern(s.pattern, names)
+        rest_uv, rest_mask = s.uv_map(resolution, rest=True)
+        garments.append(ISPGarment(front, back, s.category, rest_uv, rest_mask))
+    cfg = ISPTrainConfig(
+        model=ISPConfig(latent_dim=8, width=isp_width, depth=isp_depth, num_frequencies=4,
+                        label_names=names, categories=CATEGORIES, conditioning="embedding"),
+        steps=isp_steps, garments_per_step=4, points_per_garment=256 * isp_depth,
+        atlas_points_per_garment=64 * isp_depth, pool_size=1024 * 2 ** (isp_depth - 1),
+        lr_net=5e-3, lr_latent=1e-2, log_every=isp_steps, checkpoint_every=10_000, progress=False)
+    train_isp(garments, cfg, work / "isp", resume=False)
+
+    torch.manual_seed(0)
+    c0, c1 = prior_channels
+    prior = DenoiserModel(UNetConfig(sample_size=(resolution, 2 * resolution), block_out_channels=(c0, c1),
+                                     norm_num_groups=c0 // 2, attention_head_dim=8))
+    maps = [s.uv_map(resolution) for s in samples]
+    norm = UVNormaliser.fit([m for m, _ in maps], [k for _, k in maps],
+                            [CATEGORIES.index(s.category) for s in samples])
+    meta = {"objective": "epsilon", "normaliser": norm.to_dict()}
+    if not normaliser_file:
+        meta["uv_resolution"] = resolution
+    save_denoiser(prior, work / "prior", metadata=meta)
+    files = {"isp.safetensors": work / "isp" / "isp.safetensors", "isp.json": work / "isp" / "isp.json",
+             "prior/model.safetensors": work / "prior" / "model.safetensors",
+             "prior/config.json": work / "prior" / "config.json"}
+    if normaliser_file:
+        (work / "normaliser.json").write_text(json.dumps({"normaliser": norm.to_dict(),
+                                                           "uv_resolution": resolution}))
+        files["prior/normaliser.json"] = work / "normaliser.json"
+    return write_bundle(out_dir, files, {"name": "disp-tiny", "data": "tests/fixtures/synth"})
