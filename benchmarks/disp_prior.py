@@ -15,9 +15,9 @@ sample and the ``disp`` prior is fitted to it at every setting:
   guidance (``eps`` held constant),
 
 and every result is scored with ``sample.evaluate`` (CD in cm, silhouette IoU, NC). The latent
-fit of Eq. (z) alone is timed at 100 and 300 iterations (``--fit-iterations``), scored by the IoU
+fit of Eq. (z) alone is timed at 50, 100 and 300 iterations (``--fit-iterations``), scored by the IoU
 of its panel mask M against the true one at the bundle's R ("M IoU"); in the sampler rows the
-fit uses ``--iterations`` (DISPConfig's default 300) and "M IoU" is that fit's.
+fit uses ``--iterations`` (default: DISPConfig's) and "M IoU" is that fit's.
 
 Seconds are per garment, the whole ``DISPPrior.fit`` (latent fit, rest mesh, completion, posed
 mesh; one untimed warm-up fit first); "completion" is the guided sampling alone. Metrics are
@@ -108,9 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--full", action="store_true", help="also run DDPM with --ddpm-steps steps")
     p.add_argument("--ddpm-steps", type=int, default=1000)
     p.add_argument("--ddim-steps", type=int, nargs="+", default=[10, 25, 50])
-    p.add_argument("--fit-iterations", type=int, nargs="+", default=[100, 300],
+    p.add_argument("--fit-iterations", type=int, nargs="+", default=[50, 100, 300],
                    help="latent-fit iteration counts timed alone")
-    p.add_argument("--iterations", type=int, default=300, help="latent-fit iterations in the sampler rows")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="latent-fit iterations in the sampler rows (default: DISPConfig's)")
     p.add_argument("--grid-resolution", type=int, default=64, help="DISP rest-mesh grid")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--front-only", action="store_true", help="U~ from the front view only")
@@ -130,7 +131,10 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = build_parser().parse_args(argv)
     log = lambda s: print(s, file=sys.stderr)  # noqa: E731
     registry = default_registry()
-    base = registry.get("garment_prior", "disp").config_class(
+    config_class = registry.get("garment_prior", "disp").config_class
+    if args.iterations is None:
+        args.iterations = config_class().iterations
+    base = config_class(
         name="disp", weights=str(args.weights), iterations=args.iterations,
         grid_resolution=args.grid_resolution, seed=args.seed, device=args.device, threads=args.threads)
     prior = registry.create("garment_prior", base)

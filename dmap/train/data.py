@@ -367,3 +367,18 @@ def warn_missing(samples: SampleList, log: Callable[[str], None]) -> None:
     for c in samples.missing_categories():
         log(f"dmap-train: warning: no {samples.split} sample of category {c!r} in {samples.root}; "
             f"the model will not learn {c} from data")
+
+
+def truncate_log(path: Path, step: int) -> None:
+    """Drop the JSONL log lines of steps after ``step`` (the checkpoint a run resumes from), so a
+    resumed run does not log the steps of an interrupted one twice."""
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("step", 0) <= step:
+                keep.append(line)
+        except json.JSONDecodeError:
+            continue
+    path.write_text("".join(k + "\n" for k in keep))

@@ -40,6 +40,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
+from dmap.train.data import truncate_log
 from dmap.diffusion.unet import (CONFIG_FILE, WEIGHTS_FILE, DenoiserModel, UNetConfig,
                                  load_state_dict_checked, save_denoiser)
 
@@ -199,19 +200,6 @@ def _write_checkpoint(out_dir: Path, model: DenoiserModel, ema: DenoiserModel | 
     return final
 
 
-def _truncate_log(path: Path, step: int) -> None:
-    if not path.is_file():
-        return
-    keep = []
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line).get("step", 0) <= step:
-                keep.append(line)
-        except json.JSONDecodeError:
-            continue
-    path.write_text("".join(k + "\n" for k in keep))
-
-
 def train_diffusion(
     dataset: Dataset,
     unet_config: UNetConfig,
@@ -271,7 +259,7 @@ def train_diffusion(
         optimizer.load_state_dict(torch.load(ckpt / OPTIMIZER_FILE, map_location=device,
                                              weights_only=True))
         step = int(json.loads((ckpt / STATE_FILE).read_text())["step"])
-        _truncate_log(log_path, step)
+        truncate_log(log_path, step)
     elif log_path.exists():
         log_path.unlink()
 

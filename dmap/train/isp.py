@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from dmap.errors import ConfigError, InputError
 from dmap.isp.networks import DEFAULT_CATEGORIES, ISPConfig, ISPModel, load_isp, save_isp
+from dmap.train.data import truncate_log
 from dmap.isp.sdf import PanelShape, cell_centres, polygon_sdf_and_label, sample_boundary
 
 __all__ = ["ISPGarment", "ISPTrainConfig", "train_isp", "garment_positions_stats"]
@@ -262,6 +263,7 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
         model.load_state_dict(loaded.state_dict())
         opt.load_state_dict(torch.load(ckpt["optimizer"], weights_only=True))
         start = int(json.loads(ckpt["state"].read_text())["step"])
+        truncate_log(out / "losses.jsonl", start)
 
     pool_uv, pool_sdf, pool_lab = _build_pool(dataset, config, mcfg.num_labels)
     atlas_rows, atlas_counts = _build_atlas_targets(dataset, mean, scale, mcfg.categories)

@@ -80,6 +80,18 @@ def test_isp_resume_continues_the_step_counter(runs, tmp_path, capsys):
     assert steps_logged(isp / "losses.jsonl") == [1, 2, 3]
 
 
+def test_isp_resume_drops_steps_logged_after_the_checkpoint(runs, tmp_path, capsys):
+    """A run killed between checkpoints logged steps it will redo: they must not appear twice."""
+    isp = tmp_path / "isp"
+    shutil.copytree(runs[0], isp)
+    with (isp / "losses.jsonl").open("a") as f:  # an interrupted run's line after checkpoint step 2
+        f.write(json.dumps({"step": 3, "loss": 1.0, "elapsed_s": 999.0}) + "\n")
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=3", *TINY_ISP], capsys)
+    assert code == 0, err
+    assert steps_logged(isp / "losses.jsonl") == [1, 2, 3]
+    assert json.loads((isp / "losses.jsonl").read_text().splitlines()[-1])["elapsed_s"] < 999.0
+
+
 def test_prior_run_and_resume(runs, tmp_path, capsys):
     prior = tmp_path / "prior"
     shutil.copytree(runs[1], prior)
