@@ -131,12 +131,15 @@ class BundleSettings:
         isp_run: ISP run folder (``None``: no ISP in the bundle).
         prior_run: prior run folder (``None``: no prior in the bundle).
         prior_weights: ``ema`` (default, what to sample with) or ``raw``.
+        prior_dtype: ``float32`` or ``float16`` (default): the precision the prior's weights are
+            stored in; they are cast back to float32 on loading. Halves the shipped file.
     """
 
     name: str = "disp-v1"
     isp_run: Optional[str] = None
     prior_run: Optional[str] = None
     prior_weights: str = "ema"
+    prior_dtype: str = "float16"
 
 
 @dataclass
@@ -216,6 +219,8 @@ def validate(s: TrainSettings) -> None:
         _check(bool(b.name) and "/" not in b.name and "\\" not in b.name and not b.name.startswith("."),
                f"bundle.name {b.name!r} must be a plain folder name, e.g. disp-v1")
         _check(b.prior_weights in ("ema", "raw"), f"bundle.prior_weights must be ema or raw, got {b.prior_weights!r}")
+        _check(b.prior_dtype in ("float32", "float16"),
+               f"bundle.prior_dtype must be float32 or float16, got {b.prior_dtype!r}")
         return
     _check(s.data.split in ("train", "val", "test", "all"),
            f"data.split must be train, val, test or all, got {s.data.split!r}")
@@ -634,12 +639,16 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
             _, meta = load_denoiser(ckpt, weights_file=source)
         except (ValueError, FileNotFoundError) as exc:
             raise ModelFileError(f"{ckpt}: {exc}") from None
-        files["prior/model.safetensors"], files["prior/config.json"] = ckpt / source, ckpt / "config.json"
+        weights_path = ckpt / source
+        if b.prior_dtype == "float16":
+            weights_path = _half_copy(weights_path, out)
+        files["prior/model.safetensors"], files["prior/config.json"] = weights_path, ckpt / "config.json"
         manifest["contains"].append("prior")
         manifest["configs"]["prior"] = info.get("config")
         manifest["metrics"]["prior"] = _run_metrics(run, step, "loss.jsonl")
         manifest["prior"] = {"weights": "prior/model.safetensors", "config": "prior/config.json",
                              "weights_source": "ema" if source == EMA_FILE else "raw", "step": step,
+                             "dtype": b.prior_dtype,
                              "run": str(run.resolve()),
                              "normaliser": "prior/config.json: metadata.normaliser (UVNormaliser.to_dict)",
                              "uv_resolution": meta.get("uv_resolution"),
@@ -651,11 +660,26 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
     manifest["data"] = dict(records[0]) if records else {}
     if len(records) == 2 and records[0]["sha256"] != records[1]["sha256"]:
         manifest["data"]["prior"] = records[1]  # the prior's own, different sample list
-    write_bundle(out, files, _jsonable(manifest))
+    try:
+        write_bundle(out, files, _jsonable(manifest))
+    finally:
+        for tmp in out.parent.glob(f".{out.name}.half-*.safetensors"):
+            tmp.unlink()
     bundle = open_bundle(out)
     _log(f"dmap-train: wrote bundle {out} ({', '.join(manifest['contains'])}; "
          f"{len(bundle.manifest['files'])} files)")
     return out
+
+
+def _half_copy(path: Path, out: Path) -> Path:
+    """A float16 copy of a safetensors file, written beside the bundle folder (removed after)."""
+    from safetensors.torch import load_file, save_file
+
+    tensors = {k: (v.half() if v.is_floating_point() else v) for k, v in load_file(str(path)).items()}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.half-{path.stem}.safetensors"
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
+    return tmp
 
 
 def _bundle_run(run: Path, task: Task) -> dict:

@@ -130,10 +130,16 @@ def test_bundle_verifies_and_loads(runs, tmp_path, capsys):
     assert m["metrics"]["isp"]["step"] == 2 and m["metrics"]["prior"]["step"] == 2
     assert m["configs"]["isp"]["model"]["conditioning"] == "embedding"
     assert m["prior"]["uv_resolution"] == 16 and m["prior"]["weights_source"] == "ema"
+    assert m["prior"]["dtype"] == "float16"
+    from safetensors.torch import load_file
+
+    assert {v.dtype for v in load_file(str(out / "prior" / "model.safetensors")).values()} == {__import__("torch").float16}
+    assert not list(out.parent.glob(".*half*"))  # the temporary float16 copy is gone
     isp = load_isp(bundle.path("isp.safetensors"))
     assert isp.config.categories == ("skirt", "trousers", "shirt", "open_shirt")
     model, meta = load_denoiser(out / "prior")
     assert meta["normaliser"]["scale"] and model.config.num_class_embeds == 4
+    assert next(model.parameters()).dtype == __import__("torch").float32  # cast back on loading
     assert model.config.sample_size == (16, 32)
 
 
