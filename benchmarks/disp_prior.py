@@ -40,7 +40,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dmap.evaluate import choose_samples
+from dmap.evaluate import choose_samples, parse_settings
 
 REPO = Path(__file__).resolve().parents[1]
 GUIDANCE = (("exact", "exact"), ("jacobian_free", "Jacobian-free"))
@@ -113,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=None,
                    help="latent-fit iterations in the sampler rows (default: DISPConfig's)")
     p.add_argument("--grid-resolution", type=int, default=64, help="DISP rest-mesh grid")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other DISPConfig field, e.g. --set keep_observed=true (repeatable)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--front-only", action="store_true", help="U~ from the front view only")
     p.add_argument("--out", default=None, help="also write the Markdown table here")
@@ -134,8 +136,9 @@ def main(argv: Sequence[str] | None = None) -> str:
     config_class = registry.get("garment_prior", "disp").config_class
     if args.iterations is None:
         args.iterations = config_class().iterations
+    extra = parse_settings(config_class, args.settings)
     base = config_class(
-        name="disp", weights=str(args.weights), iterations=args.iterations,
+        name="disp", weights=str(args.weights), iterations=args.iterations, **extra,
         grid_resolution=args.grid_resolution, seed=args.seed, device=args.device, threads=args.threads)
     prior = registry.create("garment_prior", base)
     w = prior.weights

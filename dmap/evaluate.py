@@ -53,6 +53,40 @@ def choose_samples(data: str | Path, split: str, per_category: int = 0,
     return [ds[i] for i in chosen]
 
 
+def parse_settings(config_class: type, items: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings to typed keyword arguments of a config dataclass (script options).
+
+    The type of each value is that of the field's default (bool accepts true/false/1/0).
+
+    Raises:
+        ConfigError: a malformed item, an unknown key or a value of the wrong type.
+    """
+    import dataclasses
+
+    from dmap.errors import ConfigError
+
+    defaults = {f.name: getattr(config_class(), f.name) for f in dataclasses.fields(config_class)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in defaults:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(defaults))}")
+        default = defaults[key]
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                value: Any = text.lower() in ("true", "1")
+            elif isinstance(default, (int, float, str)):
+                value = type(default)(text)
+            else:
+                raise ValueError(f"field of type {type(default).__name__} cannot be set here")
+        except ValueError as exc:
+            raise ConfigError(f"--set {item!r}: {key} takes a {type(default).__name__} ({exc})") from None
+        out[key] = value
+    return out
+
+
 def evaluate_pipeline(pipeline: Any, samples: Sequence[Any], log: Callable[[str], None] | None = None) -> list[SampleResult]:
     """Reconstruct every sample with ``pipeline`` and score it against its ground truth."""
     out = []

@@ -159,7 +159,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=50, help="DISP sampler steps")
     p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"])
     p.add_argument("--guidance", default="exact", choices=["exact", "jacobian_free"])
-    p.add_argument("--iterations", type=int, default=300, help="DISP latent-fit iterations")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="DISP latent-fit iterations (default: DISPConfig's)")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other DISPConfig field, e.g. --set start=nearest_fill (repeatable)")
     p.add_argument("--grid-resolution", type=int, default=64, help="DISP rest-mesh grid")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
@@ -178,9 +181,16 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
     args = build_parser().parse_args(argv)
     log = lambda s: print(s, file=sys.stderr)  # noqa: E731
+    from dmap.evaluate import parse_settings
+    from dmap.registry import default_registry
+
+    config_class = default_registry().get("garment_prior", "disp").config_class
+    extra = parse_settings(config_class, args.settings)
+    if args.iterations is None:
+        args.iterations = config_class().iterations
     prior = disp_prior(args.weights, iterations=args.iterations, grid_resolution=args.grid_resolution,
                        sampler=args.sampler, steps=args.steps, guidance_mode=args.guidance, seed=args.seed,
-                       device=args.device, threads=args.threads)
+                       device=args.device, threads=args.threads, **extra)
     R = prior.weights.resolution
     samples = [s for s in choose_samples(args.data, args.split, args.per_category, args.categories)
                if s.category in prior.weights.categories]
@@ -273,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "data": str(args.data), "split": args.split, "weights": str(prior.weights.root),
         "disp": {"sampler": args.sampler, "steps": args.steps, "guidance_mode": args.guidance,
                  "iterations": args.iterations, "grid_resolution": args.grid_resolution, "seed": args.seed,
-                 "device": prior.device},
+                 "device": prior.device, **extra},
         "observations": "front view only (PipelineSettings(use_back_view=False)), oracle estimators",
         "columns": list(COLUMNS),
         "median_chamfer_cm": {"nearest_fill": med("nearest_fill"), "disp": med("disp")},

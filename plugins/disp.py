@@ -95,9 +95,9 @@ class DISPConfig:
     name: str = "disp"
     weights: str = "builtin://weights/disp-v1"
     uv_resolution: int = 0
-    iterations: int = 300
-    lr: float = 5e-3
-    lambda_area: float = 0.02
+    iterations: int = 50
+    lr: float = 3e-2
+    lambda_area: float = 0.005
     lambda_z: float = 1e-3
     init: str = "mean"
     grid_resolution: int = 64

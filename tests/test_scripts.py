@@ -97,3 +97,16 @@ def test_missing_bundle_is_a_one_line_error(relpath, tmp_path):
         script.main(argv)
     assert "\n" not in str(e.value)
     assert not (tmp_path / "x.png").exists()
+
+
+def test_parse_settings_types_values_and_rejects_unknown_keys():
+    from dmap.errors import ConfigError
+    from dmap.evaluate import parse_settings
+    from dmap_plugins.disp import DISPConfig
+
+    got = parse_settings(DISPConfig, ["start=nearest_fill", "strength=0.25", "keep_observed=true", "steps=7"])
+    assert got == {"start": "nearest_fill", "strength": 0.25, "keep_observed": True, "steps": 7}
+    for bad, needle in (("nope=1", "KEY one of"), ("steps=many", "takes a int"), ("keep_observed=maybe", "bool"),
+                        ("steps", "KEY=VALUE")):
+        with pytest.raises(ConfigError, match=needle):
+            parse_settings(DISPConfig, [bad])

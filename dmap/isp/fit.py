@@ -20,6 +20,14 @@ iterations) the mean and IoU starts ended within 0.01 IoU of each other (mean 0.
 of every training latent. ``"iou"`` remains available for large, multi-modal latent tables.
 ``lambda_area`` trades completion against over-growth: 0.005 and 0.02 gave 0.88-0.90, 0.08 shrank the
 panels off the observed cells (0.60-0.64).
+
+On the synthetic garments (the ISP of ``dmap-train task=isp``, 8,000 steps, shipped in
+``disp-v1``; 8 validation samples, 2 per category, M~ back-projected from both views with the true
+mapping) the fit converges within 50 Adam iterations at ``lr = 3e-2``: median IoU with the true
+panel mask 0.922, against 0.924 for 100 iterations at ``lr = 3e-2`` and for 300 at ``lr = 5e-3``
+(2.8 s, 5.8 s and 16.6 s at one thread). ``lambda_area`` was best at 0.005 (0: 0.819, 0.002: 0.894,
+0.005: 0.922, 0.01: 0.912, 0.02: 0.892, 0.05: 0.712). These are the defaults below and of the
+``disp`` plugin.
 """
 
 from __future__ import annotations
@@ -48,10 +56,10 @@ class LatentFitConfig:
         hinge_margin: ``m``; the hinge pushes observed cells to ``s <= -m``.
     """
 
-    lambda_area: float = 0.02
+    lambda_area: float = 0.005
     lambda_z: float = 1e-3
-    iterations: int = 300
-    lr: float = 5e-3
+    iterations: int = 50
+    lr: float = 3e-2
     init: str = "mean"
     hinge_margin: float = 0.0
 
