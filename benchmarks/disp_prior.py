@@ -71,24 +71,10 @@ def machine_line(device: str) -> str:
 
 
 def observe(samples, resolution: int, use_back_view: bool = True):
-    """U~, M~ and the body estimate of each sample from oracle estimators."""
-    from dmap.pipeline import Pipeline, PipelineSettings
-    from dmap.registry import STAGES, default_registry
+    """(sample, U~ and M~, body estimate) of each sample from oracle estimators."""
+    from dmap.evaluate import observe_with_oracles
 
-    registry = default_registry()
-    configs = {}
-    for s in STAGES:
-        name = "none" if s.endswith("refiner") else "oracle"
-        configs[s] = registry.get(s, name).config_class(name=name)
-    if hasattr(configs["garment_prior"], "uv_resolution"):
-        configs["garment_prior"].uv_resolution = resolution
-    pipeline = Pipeline.from_configs(configs, PipelineSettings(uv_resolution=resolution,
-                                                               use_back_view=use_back_view), registry=registry)
-    out = []
-    for sample in samples:
-        obs = pipeline.run(sample.to_input()).observations  # the oracle prior is cheap; its result unused
-        out.append((sample, obs.partial_uv, obs.body))
-    return out
+    return [(s, o.partial_uv, o.body) for s, o in zip(samples, observe_with_oracles(samples, resolution, use_back_view))]
 
 
 def _median(values):

@@ -9,7 +9,7 @@ defaults:
   - body_estimator: oracle
   - back_normal_model: oracle
   - mapping_model: oracle
-  - garment_prior: oracle
+  - garment_prior: disp
   - body_refiner: none
   - garment_refiner: none
   - _self_

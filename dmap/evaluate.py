@@ -53,6 +53,26 @@ def choose_samples(data: str | Path, split: str, per_category: int = 0,
     return [ds[i] for i in chosen]
 
 
+def observe_with_oracles(samples: Sequence[Any], resolution: int, use_back_view: bool = True) -> list[Any]:
+    """The ``Observations`` (U~, M~, body, ...) of each synthetic sample with ground-truth estimators.
+
+    The pipeline's own back-projection makes U~ and M~ at ``resolution``; the garment prior is the
+    (cheap) oracle and its result is not returned.
+    """
+    from dmap.pipeline import Pipeline, PipelineSettings
+    from dmap.registry import STAGES, default_registry
+
+    registry = default_registry()
+    configs = {}
+    for s in STAGES:
+        name = "none" if s.endswith("refiner") else "oracle"
+        configs[s] = registry.get(s, name).config_class(name=name)
+    configs["garment_prior"].uv_resolution = resolution  # the oracle prior reports maps at R
+    pipeline = Pipeline.from_configs(configs, PipelineSettings(uv_resolution=resolution,
+                                                               use_back_view=use_back_view), registry=registry)
+    return [pipeline.run(sample.to_input()).observations for sample in samples]
+
+
 def parse_settings(config_class: type, items: Sequence[str]) -> dict[str, Any]:
     """``KEY=VALUE`` strings to typed keyword arguments of a config dataclass (script options).
 

@@ -156,9 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-category", type=int, default=1)
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--categories", nargs="*", default=None)
-    p.add_argument("--steps", type=int, default=50, help="DISP sampler steps")
+    p.add_argument("--steps", type=int, default=None, help="DISP sampler steps (default: DISPConfig's)")
     p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"])
-    p.add_argument("--guidance", default="exact", choices=["exact", "jacobian_free"])
+    p.add_argument("--guidance", default=None, choices=["exact", "jacobian_free"],
+                   help="DISP guidance mode (default: DISPConfig's)")
     p.add_argument("--iterations", type=int, default=None,
                    help="DISP latent-fit iterations (default: DISPConfig's)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
@@ -186,8 +187,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
     config_class = default_registry().get("garment_prior", "disp").config_class
     extra = parse_settings(config_class, args.settings)
-    if args.iterations is None:
-        args.iterations = config_class().iterations
+    defaults = config_class()
+    for key, field in (("iterations", "iterations"), ("steps", "steps"), ("guidance", "guidance_mode")):
+        if getattr(args, key) is None:
+            setattr(args, key, getattr(defaults, field))
     prior = disp_prior(args.weights, iterations=args.iterations, grid_resolution=args.grid_resolution,
                        sampler=args.sampler, steps=args.steps, guidance_mode=args.guidance, seed=args.seed,
                        device=args.device, threads=args.threads, **extra)

@@ -18,14 +18,21 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 CONFIGS = [
-    ("Upper bound: every stage from ground truth (checks the evaluation itself)", []),
+    ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
     ("Completion baseline: nearest-neighbour fill of U~ in the true panel mask, front and back observed",
      ["garment_prior=nearest_fill"]),
     ("Completion baseline, back half of the observations removed (front view only)",
      ["garment_prior=nearest_fill", "experiment=front_normal_only"]),
     ("ISP baseline: ground-truth rest garment skinned to the body (experiment=isp_only)", ["experiment=isp_only"]),
-    ("DISP prior (ground-truth mapping), front and back observed", ["garment_prior=disp"]),
-    ("DISP prior (ground-truth mapping), back half removed", ["garment_prior=disp", "experiment=front_normal_only"]),
+    ("DISP prior (ground-truth mapping, the paper's completion from noise), front and back observed",
+     ["garment_prior=disp"]),
+    ("DISP prior (ground-truth mapping, the paper's completion from noise), back half removed",
+     ["garment_prior=disp", "experiment=front_normal_only"]),
+    ("DISP prior started from the nearest fill (experiment=disp_from_nearest), front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_nearest"]),
+    ("DISP prior started from the nearest fill, back half removed",
+     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=nearest_fill",
+      "garment_prior.strength=0.3", "garment_prior.keep_observed=true"]),
 ]
 
 

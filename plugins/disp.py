@@ -72,7 +72,10 @@ class DISPConfig:
         steps: sampler steps (network evaluations).
         eta: DDIM stochasticity (0 = deterministic).
         guidance_mode: ``"exact"`` (through the UNet, as in the paper) or ``"jacobian_free"``
-            (``eps`` held constant: no backward pass, about half the cost per step).
+            (``eps`` held constant: no backward pass, about half the cost per step). The default
+            is ``"jacobian_free"`` because with the shipped prior (disp-v1) exact guidance did not
+            converge: on 4 validation garments (both views, 25 DDIM steps) CD 13.9 cm at the
+            automatic rho and 9.0 cm at rho = 3, against 3.8 cm Jacobian-free (docs/results.md).
         rho: guidance step size; 0 = automatic (``dmap.diffusion.guidance.default_rho``:
             ``2.5 |M~| / steps``).
         normalise_step: DPS step rule ``rho / L``.
@@ -102,9 +105,9 @@ class DISPConfig:
     init: str = "mean"
     grid_resolution: int = 64
     sampler: str = "ddim"
-    steps: int = 50
+    steps: int = 25
     eta: float = 0.0
-    guidance_mode: str = "exact"
+    guidance_mode: str = "jacobian_free"
     rho: float = 0.0
     normalise_step: bool = False
     output_mask: str = "panel"

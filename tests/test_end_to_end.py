@@ -28,8 +28,10 @@ def test_main_job_reconstructs_the_shipped_example(tmp_path, cli_env):
     assert names == ["body.ply", "config.yaml", "garment.obj", "garment_rest.obj", "maps.npz", "summary.json"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["category"] == "skirt"
-    # every stage is an oracle here, so the result is the ground truth itself
-    assert summary["metrics"]["chamfer_cm"] < 0.05 and summary["metrics"]["iou"] > 0.99
+    # the estimators are oracles, the garment comes from the shipped DISP prior: measured CD 1.44 cm,
+    # IoU 0.874 on this example (docs/results.md has the test split); a diverging prior fails here
+    assert "name: disp" in (out / "config.yaml").read_text()
+    assert summary["metrics"]["chamfer_cm"] < 3.0 and summary["metrics"]["iou"] > 0.75, summary["metrics"]
     obj = (out / "garment.obj").read_text().splitlines()
     assert sum(line.startswith("v ") for line in obj) == summary["num_vertices"]
     assert any(line.startswith("vt ") for line in obj) and any(line.startswith("f ") for line in obj)

@@ -60,6 +60,18 @@ def test_completion_figure(bundle, tmp_path):
     assert all(_finite(v) for v in saved["median_chamfer_cm"].values())
 
 
+def test_disp_error_budget(bundle, tmp_path):
+    script = _load("examples/disp_error_budget.py")
+    out = tmp_path / "budget.json"
+    summary = script.main(["--weights", str(bundle), "--data", str(FIXTURE), "--split", "all",
+                           "--per-category", "1", "--json", str(out)])
+    assert summary["n"] == 4 and json.loads(out.read_text())["n"] == 4
+    assert 0 <= summary["median_panel_iou"] <= 1
+    assert _finite(summary["median_true_uv_on_isp_mesh"]["chamfer_cm"])
+    errors = summary["median_prior_position_error_cm"]
+    assert set(errors) == {"50", "200", "500", "800"} and all(_finite(v) and v >= 0 for v in errors.values())
+
+
 def test_disp_prior_benchmark(bundle, tmp_path, capsys):
     script = _load("benchmarks/disp_prior.py")
     out = tmp_path / "bench.md"

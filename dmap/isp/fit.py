@@ -26,7 +26,8 @@ On the synthetic garments (the ISP of ``dmap-train task=isp``, 8,000 steps, ship
 mapping) the fit converges within 50 Adam iterations at ``lr = 3e-2``: median IoU with the true
 panel mask 0.922, against 0.924 for 100 iterations at ``lr = 3e-2`` and for 300 at ``lr = 5e-3``
 (2.8 s, 5.8 s and 16.6 s at one thread). ``lambda_area`` was best at 0.005 (0: 0.819, 0.002: 0.894,
-0.005: 0.922, 0.01: 0.912, 0.02: 0.892, 0.05: 0.712). These are the defaults below and of the
+0.005: 0.922, 0.01: 0.912, 0.02: 0.892, 0.05: 0.712); from the front view alone (M~ then covers
+47% of the true panels, IoU 0.466) it still recovers 0.920. These are the defaults below and of the
 ``disp`` plugin.
 """
 

@@ -243,7 +243,7 @@ def test_dmap_plugins_lists_disp_without_torch(cli_env):
             "assert not heavy, heavy")
     out = subprocess.run([sys.executable, "-c", code], env=cli_env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "disp  [dmap]" in out.stdout and "guidance_mode: str = 'exact'" in out.stdout
+    assert "disp  [dmap]" in out.stdout and "guidance_mode: str = 'jacobian_free'" in out.stdout
 
 
 def test_reconstruct_without_weights_fails_in_one_line(tmp_path, cli_env):

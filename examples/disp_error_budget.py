@@ -1,0 +1,118 @@
+"""Where a DISP bundle loses accuracy: the ISP's share and the UV prior's share.
+
+Run::
+
+    python examples/disp_error_budget.py --weights plugins/assets/weights/disp-v1 \\
+        [--data data/synth] [--split val] [--per-category 1] [--front-only] [--json out.json]
+
+For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in the pipeline):
+
+* **ISP**: the Eq. (z) latent fit to M~ with the bundle's default ``DISPConfig`` settings; the IoU
+  of its panel mask M with the true one; and the garment obtained by reading the *true* UV map U
+  at the vertices of the ISP's rest mesh G_rest (the true U filled by nearest cells where M exceeds
+  the true mask). Its CD / IoU / NC are what a perfect UV prior could reach with this ISP.
+* **UV prior**: the single-step reconstruction ``x0_hat`` of the true map noised to
+  t = 50, 200, 500 and 800: the position error (cm, mean over the true mask) and the accuracy of the
+  mask channel, i.e. how well the prior denoises garments at each noise level.
+
+Prints one line per sample and the medians; ``--json`` writes the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Sequence
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+TIMESTEPS = (50, 200, 500, 800)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--weights", default=str(REPO / "plugins" / "assets" / "weights" / "disp-v1"))
+    p.add_argument("--data", default=str(REPO / "data" / "synth"))
+    p.add_argument("--split", default="val", choices=["train", "val", "test", "all"])
+    p.add_argument("--per-category", type=int, default=1)
+    p.add_argument("--front-only", action="store_true", help="U~ from the front view only")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default=None)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    import torch
+
+    from dmap.evaluate import choose_samples, observe_with_oracles
+    from dmap.geometry.garment import posed_mesh_from_uv_map
+    from dmap.geometry.uvmap import fill_nearest
+    from dmap.isp.fit import LatentFitConfig, fit_latent_to_mask, panel_iou
+    from dmap.isp.meshing import rest_garment_from_latent
+    from dmap.types import CATEGORIES, PosedGarment
+    from dmap_plugins.disp import DISPConfig, load_disp_weights
+
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(args.threads)
+    w = load_disp_weights(args.weights)
+    R = w.resolution
+    d = DISPConfig()
+    fit_cfg = LatentFitConfig(lambda_area=d.lambda_area, lambda_z=d.lambda_z, iterations=d.iterations,
+                              lr=d.lr, init=d.init)
+    samples = [s for s in choose_samples(args.data, args.split, args.per_category) if s.category in w.categories]
+    partials = [o.partial_uv for o in observe_with_oracles(samples, R, not args.front_only)]
+    gen = torch.Generator().manual_seed(args.seed)
+    rows = []
+    for s, partial in zip(samples, partials):
+        U, M = s.uv_map(R)
+        isp = w.isp[s.category]
+        cat_arg = s.category if len(isp.config.categories) > 1 else None
+        fitted = fit_latent_to_mask(isp, torch.as_tensor(np.asarray(partial.mask).astype(bool)), cat_arg, fit_cfg)
+        panel = fitted.panel_mask.numpy()
+        rest = rest_garment_from_latent(isp, fitted.latent, cat_arg, d.grid_resolution).to_mesh_data(s.category)
+        region = panel | M
+        truth_on_isp = posed_mesh_from_uv_map(rest, fill_nearest(U, M, region), region)
+        m = s.evaluate(SimpleNamespace(garment=PosedGarment(truth_on_isp)))
+        row = {"sample": f"{s.category}/{s.index:06d}", "observed_fraction": float((np.asarray(partial.mask) & M).sum() / M.sum()),
+               "panel_iou": panel_iou(panel, M), "true_uv_on_isp_mesh": m, "prior": {}}
+        c = CATEGORIES.index(s.category)
+        x0 = w.normaliser.encode(U, M, c)[None]
+        inside = x0[0, 3] > 0
+        for t in TIMESTEPS:
+            ab = w.schedule.alpha_bar(t).float()
+            eps = torch.randn(x0.shape, generator=gen)
+            xt = ab.sqrt() * x0 + (1 - ab).sqrt() * eps
+            with torch.no_grad():
+                e = w.prior(xt, t, category=torch.tensor([c]))
+            x0_hat = (xt - (1 - ab).sqrt() * e) / ab.sqrt()
+            err = (x0_hat[0, :3] - x0[0, :3]).norm(dim=0)[inside].mean() * w.normaliser.scale[c] * 100
+            row["prior"][str(t)] = {"position_error_cm": float(err),
+                                    "mask_accuracy": float(((x0_hat[0, 3] > 0) == inside).float().mean())}
+        rows.append(row)
+        print(f"{row['sample']}: observed {row['observed_fraction']:.2f}, M IoU {row['panel_iou']:.3f}, "
+              f"true U on the ISP mesh CD {m['chamfer_cm']:.2f} cm IoU {m['iou']:.3f}; prior x0 error "
+              + ", ".join(f"t={t} {row['prior'][str(t)]['position_error_cm']:.1f} cm" for t in TIMESTEPS), flush=True)
+
+    def med(get):
+        return float(np.median([get(r) for r in rows]))
+
+    summary = {"weights": str(w.root), "split": args.split, "front_only": args.front_only, "n": len(rows),
+               "median_panel_iou": med(lambda r: r["panel_iou"]),
+               "median_true_uv_on_isp_mesh": {k: med(lambda r, k=k: r["true_uv_on_isp_mesh"][k])
+                                              for k in ("chamfer_cm", "iou", "normal_consistency")},
+               "median_prior_position_error_cm": {str(t): med(lambda r, t=t: r["prior"][str(t)]["position_error_cm"])
+                                                  for t in TIMESTEPS},
+               "samples": rows}
+    print(json.dumps({k: v for k, v in summary.items() if k != "samples"}))
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main() else 1)
