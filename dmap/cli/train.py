@@ -619,7 +619,7 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
         manifest["configs"]["isp"] = isp_cfg
         manifest["metrics"]["isp"] = _run_metrics(run, step, "losses.jsonl")
         manifest["isp"] = {"weights": "isp.safetensors", "config": "isp.json", "step": step,
-                           "run": str(run.resolve()), "categories": list(model.config.categories),
+                           "run": _portable(run), "categories": list(model.config.categories),
                            "conditioning": model.config.conditioning,
                            "num_garments": model.config.num_garments,
                            "data_sha256": (info.get("data") or {}).get("sha256")}
@@ -649,7 +649,7 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
         manifest["prior"] = {"weights": "prior/model.safetensors", "config": "prior/config.json",
                              "weights_source": "ema" if source == EMA_FILE else "raw", "step": step,
                              "dtype": b.prior_dtype,
-                             "run": str(run.resolve()),
+                             "run": _portable(run),
                              "normaliser": "prior/config.json: metadata.normaliser (UVNormaliser.to_dict)",
                              "uv_resolution": meta.get("uv_resolution"),
                              "schedule": meta.get("schedule"), "objective": meta.get("objective"),
@@ -669,6 +669,16 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
     _log(f"dmap-train: wrote bundle {out} ({', '.join(manifest['contains'])}; "
          f"{len(bundle.manifest['files'])} files)")
     return out
+
+
+def _portable(path: Path) -> str:
+    """``path`` relative to the working directory when it lies inside it (no user paths in a
+    shipped manifest), else absolute."""
+    full = path.resolve()
+    try:
+        return str(full.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(full)
 
 
 def _half_copy(path: Path, out: Path) -> Path:
