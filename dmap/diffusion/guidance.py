@@ -39,6 +39,7 @@ import torch
 from torch import nn
 
 from dmap.diffusion.sampling import SamplerConfig, sample
+from dmap.geometry.uvmap import fill_nearest
 from dmap.diffusion.schedule import NoiseSchedule
 
 __all__ = [
@@ -317,6 +318,7 @@ class DISPGuidance:
         self.mask_weight = float(mask_weight)
         self.resolution = r
         self.num_observed = int(observed.sum())
+        self.observed_cells = observed  # (2, R, R) bool: the cells the data term uses
         uv_clean = torch.where(observed.unsqueeze(1), uv, torch.zeros_like(uv))
         x_obs = normaliser.encode(uv_clean, observed, self.category)  # (4, R, 2R)
         self.target_positions = x_obs[:3]  # (3, R, 2R)
@@ -492,14 +494,10 @@ def complete_uv_map(
     device = next(model.parameters()).device
     if start not in ("noise", "nearest_fill"):
         raise ValueError(f"complete_uv_map: start {start!r} not in ['nearest_fill', 'noise']")
-    observed_np = np.asarray(_as_tensor(partial_mask, None).bool()) & np.isfinite(
-        np.asarray(_as_tensor(partial_uv))).all(1)
-    panel_np = None if panel_mask is None else np.asarray(_as_tensor(panel_mask, None).bool())
+    observed_np = guidance.observed_cells.numpy()
     x_start = None
     if start == "nearest_fill":
-        from dmap.geometry.uvmap import fill_nearest
-
-        region = observed_np if panel_np is None else panel_np | observed_np
+        region = observed_np if panel_mask is None else np.asarray(_as_tensor(panel_mask, None).bool()) | observed_np
         filled = fill_nearest(np.nan_to_num(np.asarray(_as_tensor(partial_uv))), observed_np, region)
         x_start = normaliser.encode(filled, region, cat)[None].to(device)
     gen = torch.Generator().manual_seed(int(seed))
@@ -507,7 +505,7 @@ def complete_uv_map(
     x0 = sample(model, schedule=schedule,
                 sampler=SamplerConfig(kind=sampler, num_steps=steps, eta=eta),
                 category=model_category, guidance=guidance, generator=gen, x_T=x_T.to(device),
-                x_start=x_start, strength=strength if x_start is not None else 1.0,
+                x_start=x_start, strength=strength,
                 progress=progress)[0].float().cpu()
     predicted = network_to_uv_layout(x0)[:, 3] > 0  # (2, R, R)
     if output_mask == "predicted":
@@ -522,13 +520,11 @@ def complete_uv_map(
                          "['intersect', 'panel', 'predicted']")
     uv, mask = normaliser.decode(x0, cat, mask=mask)
     if output_mask == "panel":
-        from dmap.geometry.uvmap import fill_nearest
-
         valid = predicted & mask
         if bool(valid.any()) and bool((mask & ~predicted).any()):
             uv = torch.from_numpy(fill_nearest(uv.numpy(), valid.numpy(), mask.numpy()))
     if keep_observed:
-        paste = torch.from_numpy(observed_np) & mask
+        paste = guidance.observed_cells & mask
         uv = torch.where(paste.unsqueeze(1), _as_tensor(partial_uv), uv)
     if return_guidance:
         return uv, mask, guidance
