@@ -75,7 +75,8 @@ class DISPConfig:
             (``eps`` held constant: no backward pass, about half the cost per step). The default
             is ``"jacobian_free"`` because with the shipped prior (disp-v1) exact guidance did not
             converge: on 4 validation garments (both views, 25 DDIM steps) CD 13.9 cm at the
-            automatic rho and 9.0 cm at rho = 3, against 3.8 cm Jacobian-free (docs/results.md).
+            automatic rho and 9.0 cm at rho = 3, against 3.8 cm Jacobian-free
+            (``benchmarks/disp_prior.py --split val --per-category 1 --ddim-steps 25 [--set rho=3]``).
         rho: guidance step size; 0 = automatic (``dmap.diffusion.guidance.default_rho``:
             ``2.5 |M~| / steps``).
         normalise_step: DPS step rule ``rho / L``.

@@ -28,7 +28,8 @@ panel mask 0.922, against 0.924 for 100 iterations at ``lr = 3e-2`` and for 300 
 (2.8 s, 5.8 s and 16.6 s at one thread). ``lambda_area`` was best at 0.005 (0: 0.819, 0.002: 0.894,
 0.005: 0.922, 0.01: 0.912, 0.02: 0.892, 0.05: 0.712); from the front view alone (M~ then covers
 47% of the true panels, IoU 0.466) it still recovers 0.920. These are the defaults below and of the
-``disp`` plugin.
+``disp`` plugin. Rerun: ``python benchmarks/disp_prior.py --split val --per-category 2
+--ddim-steps 10 --threads 1 --set lambda_area=<value>`` (its latent-fit rows; ``--front-only``).
 """
 
 from __future__ import annotations
