@@ -81,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         row = {"sample": f"{s.category}/{s.index:06d}", "observed_fraction": float((np.asarray(partial.mask) & M).sum() / M.sum()),
                "panel_iou": panel_iou(panel, M), "true_uv_on_isp_mesh": m, "prior": {}}
         c = CATEGORIES.index(s.category)
-        x0 = w.normaliser.encode(U, M, c)[None]
+        x0 = w.normaliser.encode(s.uv_map(R, frame=w.frame)[0], M, c)[None]  # the prior's own frame
         inside = x0[0, 3] > 0
         for t in TIMESTEPS:
             ab = w.schedule.alpha_bar(t).float()

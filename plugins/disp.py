@@ -20,7 +20,8 @@ Weights come as one bundle folder (``dmap.weights``; sha256-checked before anyth
     isp.safetensors, isp.json          ISP (dmap.isp.networks.save_isp), covering >= 1 category;
                                        or isp/<category>.safetensors + .json, one per category
     prior/model.safetensors            the UV prior (dmap.diffusion.unet.save_denoiser)
-    prior/config.json                  its UNetConfig + metadata ("schedule", "normaliser", ...)
+    prior/config.json                  its UNetConfig + metadata ("schedule", "normaliser",
+                                       "frame": "world" (default) or "body", ...)
     prior/normaliser.json              optional; read before the metadata: either the
                                        UVNormaliser dict or {"normaliser": ..., "uv_resolution": R,
                                        "schedule": ...}
@@ -161,6 +162,8 @@ class DISPWeights:
         schedule: the prior's ``NoiseSchedule``.
         resolution: ``R`` of the UV maps the prior was trained on.
         categories: categories the bundle covers (ISP, prior and normaliser all know them).
+        frame: where the prior sees garments, ``"world"`` (metadata without ``frame``) or
+            ``"body"`` (``dmap.geometry.frames``).
     """
 
     root: Any
@@ -170,6 +173,7 @@ class DISPWeights:
     schedule: Any
     resolution: int
     categories: tuple[str, ...]
+    frame: str = "world"
 
 
 def _read_json(path) -> Any:
@@ -290,10 +294,15 @@ def load_disp_weights(location: str, device: str = "cpu") -> DISPWeights:
                  and (n_cls is None or CATEGORIES.index(c) < n_cls))
     if not cats:
         raise ModelFileError(f"{root}: the ISP model ({sorted(isp)}) and the UV prior share no garment category")
+    from dmap.geometry.frames import FRAMES
+
+    frame = meta.get("frame", "world")
+    if frame not in FRAMES:
+        raise ModelFileError(f"{root / 'prior'}: metadata frame={frame!r} is not one of {', '.join(FRAMES)}")
     for m in {id(m): m for m in isp.values()}.values():
         m.to(device).eval()
     prior.to(torch.device(device)).eval()
-    return DISPWeights(root, isp, prior, normaliser, schedule, res, cats)
+    return DISPWeights(root, isp, prior, normaliser, schedule, res, cats, frame)
 
 
 class DISPPrior:
@@ -350,7 +359,8 @@ class DISPPrior:
         Args:
             partial: ``PartialUVMap``: U~ ``(2, 3, R, R)`` metres and M~ ``(2, R, R)`` bool.
             category: garment category.
-            body: the body estimate (unused by DISP itself).
+            body: the body estimate: a prior trained in the body frame (``DISPWeights.frame``)
+                completes ``U~`` in the frame of this body (``dmap.geometry.frames.body_frame``).
 
         Returns:
             ``PriorResult``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
@@ -405,8 +415,14 @@ class DISPPrior:
                                  "garment_prior.grid_resolution or lower lambda_area") from None
         timings["rest_mesh"] = time.perf_counter() - t0
 
-        # 3. U^ by guided reverse diffusion from U~, M~ and M.
+        # 3. U^ by guided reverse diffusion from U~, M~ and M (in the prior's frame).
         t0 = time.perf_counter()
+        frame = None
+        if w.frame == "body":
+            from dmap.geometry.frames import body_frame
+
+            frame = body_frame(body)
+            partial_uv = frame.uv_to_local(partial_uv, partial_mask)
         rho = float(_get(cfg, "rho"))
         uv_map, uv_mask, guidance = complete_uv_map(
             w.prior, partial_uv, partial_mask, panel_mask, category, w.normaliser,
@@ -419,6 +435,8 @@ class DISPPrior:
         self.last_guidance = guidance
         uv_map = uv_map.numpy().astype(np.float32)
         uv_mask = uv_mask.numpy().astype(bool)
+        if frame is not None:
+            uv_map = frame.uv_to_world(uv_map, uv_mask & np.isfinite(uv_map).all(axis=1))
         if not np.isfinite(uv_map).all():
             raise NumericalError("the DISP sampler produced NaN or infinite UV positions; lower "
                                  "garment_prior.rho or use more garment_prior.steps")

@@ -82,7 +82,7 @@ class IspSkinningPrior:
     def fit(self, partial, category, body):
         from dmap.geometry.skinning import body_skinning, skin_garment
         from dmap.synth.body import PART_NAMES, BodyModel
-        from dmap.synth.dataset import rotation_y
+        from dmap.geometry.frames import rotation_y
         from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
 
         truth = self._truth()

@@ -23,7 +23,7 @@ def fixture_samples():
 
 def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: int = 60,
                       isp_width: int = 32, isp_depth: int = 2, prior_channels: tuple[int, int] = (8, 16),
-                      normaliser_file: bool = False) -> Path:
+                      normaliser_file: bool = False, frame: str | None = None) -> Path:
     """Write a DISP bundle to ``out_dir`` (scratch files go to ``work``).
 
     Args:
@@ -34,6 +34,8 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
         prior_channels: ``block_out_channels`` of the (untrained) prior UNet.
         normaliser_file: record the normaliser and ``R`` in ``prior/normaliser.json`` (the other
             accepted place) instead of the prior's metadata.
+        frame: record this prior frame (``"world"``/``"body"``) in the metadata and fit the
+            normaliser in it; ``None`` records none (read as ``"world"``).
 
     Returns:
         The bundle folder.
@@ -68,10 +70,12 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
     c0, c1 = prior_channels
     prior = DenoiserModel(UNetConfig(sample_size=(resolution, 2 * resolution), block_out_channels=(c0, c1),
                                      norm_num_groups=c0 // 2, attention_head_dim=8))
-    maps = [s.uv_map(resolution) for s in samples]
+    maps = [s.uv_map(resolution, frame=frame or "world") for s in samples]
     norm = UVNormaliser.fit([m for m, _ in maps], [k for _, k in maps],
                             [CATEGORIES.index(s.category) for s in samples])
     meta = {"objective": "epsilon", "normaliser": norm.to_dict()}
+    if frame is not None:
+        meta["frame"] = frame
     if not normaliser_file:
         meta["uv_resolution"] = resolution
     save_denoiser(prior, work / "prior", metadata=meta)

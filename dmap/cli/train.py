@@ -99,9 +99,15 @@ class PriorSettings:
     """UV diffusion prior (``dmap.diffusion.unet.UNetConfig``, ``dmap.train.diffusion.TrainConfig``).
 
     One category-conditioned model (class embedding over ``dmap.types.CATEGORIES``).
+
+    ``frame`` is where the prior sees the garments (``dmap.geometry.frames``): ``body`` (default:
+    before the view rotation, so every training garment faces the same way) or ``world`` (as the
+    images see them; the shipped ``disp-v1`` prior). It is stored in the checkpoint's metadata;
+    a resumed run keeps the frame it was started with.
     """
 
     steps: int = 10_000
+    frame: str = "body"
     block_out_channels: List[int] = field(default_factory=lambda: [32, 64, 128, 128])
     layers_per_block: int = 1
     attention_levels: int = 1
@@ -240,6 +246,7 @@ def validate(s: TrainSettings) -> None:
                f"{unet.downsample_factor} (2 ** (len(prior.block_out_channels) - 1))")
         _check(s.prior.log_every >= 1 and s.prior.checkpoint_every >= 1,
                "prior.log_every and prior.checkpoint_every must be >= 1")
+        _check(s.prior.frame in ("world", "body"), f"prior.frame must be world or body, got {s.prior.frame!r}")
         diffusion_train_config(s)
 
 
@@ -544,17 +551,22 @@ def run_prior(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
     r = s.data.uv_resolution
     unet = unet_config(s)
     train = diffusion_train_config(s)
-    maps = uv_maps(samples.dataset(), r, progress=s.progress)
     ckpt_cfg = out / "checkpoint" / "config.json"
     normaliser = None
     if s.resume and ckpt_cfg.is_file():
         meta = json.loads(ckpt_cfg.read_text()).get("metadata", {})
+        trained_in = meta.get("frame", "world")
+        if trained_in != s.prior.frame:
+            raise ConfigError(f"the prior run {out} was trained in the {trained_in} frame; resume it with "
+                              f"prior.frame={trained_in} or train into a new out_dir")
         if "normaliser" in meta:
             normaliser = UVNormaliser.from_dict(meta["normaliser"])
+    maps = uv_maps(samples.dataset(), r, progress=s.progress, frame=s.prior.frame)
     if normaliser is None:
         normaliser = fit_normaliser(None, r, maps=maps)
     dataset = PriorDataset(None, r, normaliser, maps=maps)
     metadata = {"normaliser": normaliser.to_dict(), "uv_resolution": r, "categories": list(CATEGORIES),
+                "frame": s.prior.frame,
                 "layout": "x0 (4, R, 2R) = [U normalised (3); M in {-1, 1}], front columns [0, R), back [R, 2R)"}
     _write_run(s, out, samples, {"unet": unet.to_dict(), "train": train.to_dict(), "metadata": metadata},
                cfg_yaml)

@@ -22,6 +22,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from dmap.errors import InputError
+from dmap.geometry.frames import rotation_y
 from dmap.types import CATEGORIES
 
 FORMAT_VERSION = 1
@@ -53,12 +54,6 @@ def topology_checksum(panel_uv: np.ndarray, faces: np.ndarray, vertex_of_panel: 
     h.update(np.asarray(faces, np.int64).tobytes())
     h.update(np.asarray(vertex_of_panel, np.int64).tobytes())
     return h.hexdigest()[:16]
-
-
-def rotation_y(angle: float) -> np.ndarray:
-    """``(3, 3)`` rotation about the world y axis (right-handed)."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 @dataclass(frozen=True)
@@ -218,21 +213,29 @@ class SyntheticSample:
             out[f"body_depth_{view}"] = o.body_depth[i]
         return out
 
-    def uv_map(self, resolution: int | None = None, rest: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def uv_map(self, resolution: int | None = None, rest: bool = False,
+               frame: str = "world") -> tuple[np.ndarray, np.ndarray]:
         """Ground-truth UV position map U and panel mask M (paper Eqs. uv_map, uv_mask).
 
         Args:
             resolution: R (default: ``render_settings.uv_resolution``).
             rest: the rest garment's map (ISP atlas target) instead of the posed one.
+            frame: frame of the posed map: ``"world"`` (after the view rotation, as the images see
+                it) or ``"body"`` (before it: the frame of ``dmap.geometry.frames.body_frame``).
 
         Returns:
-            ``(2, 3, R, R)`` float32 positions (after the view rotation for the posed map; the
-            rest map stays in the body's frame) and ``(2, R, R)`` bool mask.
+            ``(2, 3, R, R)`` float32 positions (the rest map is always in the body's frame) and
+            ``(2, R, R)`` bool mask.
         """
         from dmap.geometry.uvmap import rasterize_uv_map
 
+        if frame not in ("world", "body"):
+            raise InputError(f"uv_map frame={frame!r} is not one of world, body")
         g = self.garment
-        verts = self.rest_vertices if rest else self.garment_vertices
+        if rest:
+            verts = self.rest_vertices
+        else:
+            verts = self.garment_vertices if frame == "world" else np.asarray(self.posed_vertices, np.float32)
         R = resolution or self.render_settings.uv_resolution
         return rasterize_uv_map(g.panel_uv, g.panel_side, g.faces, verts[g.vertex_of_panel], R)
 

@@ -6,14 +6,16 @@
   space the SDF/label net sees at no simulation cost.
 * :func:`fit_normaliser` and :class:`PriorDataset`: the UV diffusion prior's data (paper Sec. 3.2,
   Eqs. uv_map, uv_mask): the *posed* ground-truth UV map ``U`` and panel mask ``M`` of each sample
-  (after its view rotation), normalised per category and laid out ``(4, R, 2R)``.
+  (in the world frame, after its view rotation, or in the body frame, before it:
+  ``dmap.geometry.frames``), normalised per category and laid out ``(4, R, 2R)``.
 * :func:`select_samples` / :func:`data_record`: the list of sample files a run trains on (frozen in
   the run folder so that a resumed run sees the same data while ``dmap-synth`` keeps adding files)
   and its provenance record for the bundle manifest.
 
 No augmentation is applied to the prior's maps: a horizontal flip of the UV layout would swap the
-person's left and right while the labelled seams (``seam_side_left`` ...) stay put, and the view
-rotation about the vertical axis is already randomised by the generator.
+person's left and right while the labelled seams (``seam_side_left`` ...) stay put; the view
+rotation about the vertical axis is already randomised by the generator (world frame) or removed
+(body frame).
 """
 
 from __future__ import annotations
@@ -276,8 +278,8 @@ def isp_garments(dataset: Sequence[Any], uv_resolution: int = 64, extra_patterns
     return out
 
 
-def uv_maps(dataset: Sequence[Any], resolution: int, rest: bool = False, progress: bool = False
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def uv_maps(dataset: Sequence[Any], resolution: int, rest: bool = False, progress: bool = False,
+            frame: str = "world") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ground-truth UV maps of every sample.
 
     Args:
@@ -285,6 +287,7 @@ def uv_maps(dataset: Sequence[Any], resolution: int, rest: bool = False, progres
         resolution: ``R``.
         rest: rest maps instead of posed ones.
         progress: show a tqdm bar.
+        frame: frame of the posed maps, ``"world"`` or ``"body"`` (``dmap.geometry.frames``).
 
     Returns:
         ``(maps (N, 2, 3, R, R) float32 metres, masks (N, 2, R, R) bool, categories (N,) int64)``,
@@ -292,7 +295,7 @@ def uv_maps(dataset: Sequence[Any], resolution: int, rest: bool = False, progres
     """
     maps, masks, cats = [], [], []
     for s in _progress(dataset, len(dataset), "UV maps", progress):
-        uv, m = s.uv_map(resolution, rest=rest)
+        uv, m = s.uv_map(resolution, rest=rest, frame=frame)
         maps.append(np.asarray(uv, np.float32))
         masks.append(np.asarray(m, bool))
         cats.append(CATEGORIES.index(s.category))

@@ -124,7 +124,8 @@ def test_body_skinning_reproduces_the_posed_body(low_model):
 def test_skinned_rest_garment_is_close_to_the_ground_truth(category, low_model):
     from dmap.geometry.skinning import body_skinning, skin_garment
     from dmap.metrics import chamfer_distance_cm
-    from dmap.synth.dataset import load_sample, rotation_y
+    from dmap.geometry.frames import rotation_y
+    from dmap.synth.dataset import load_sample
 
     sample = load_sample(FIXTURE / category / "000000.npz")
     assert sample.body_params["resolution"] == "low"

@@ -102,6 +102,35 @@ def test_end_to_end_through_the_pipeline(registry, bundle, category):
     assert len(stage.last_guidance.history) == 3
 
 
+@pytest.fixture(scope="module")
+def body_frame_bundle(tmp_path_factory):
+    """A tiny bundle whose prior works in the body frame (metadata frame=body)."""
+    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-body", tmp_path_factory.mktemp("disp_b"),
+                             R, isp_steps=60, frame="body")
+
+
+def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
+    """A body-frame prior completes U~ in the body's frame and hands U^ back in the world's: with
+    keep_observed the observed cells of U^ are U~ itself (a missing inverse transform would leave
+    them rotated by the sample's view angle, 0.71 rad here)."""
+    from dmap.io import load_input
+
+    inp = load_input(FIXTURE / "shirt" / "000000.npz")
+    pipeline = _pipeline(registry, _fast_config(body_frame_bundle, keep_observed=True))
+    stage = pipeline.stages["garment_prior"]
+    assert stage.weights.frame == "body"
+    result = pipeline.run(inp)
+    partial, posed = result.observations.partial_uv, result.prior.posed
+    seen = np.asarray(partial.mask) & posed.uv_mask
+    assert seen.sum() > 50
+    got = np.moveaxis(posed.uv_map, 1, -1)[seen]
+    want = np.moveaxis(np.asarray(partial.positions), 1, -1)[seen]
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    with pytest.raises(InputError, match="body estimate") as exc:
+        stage.fit(partial, "shirt", None)
+    _one_line(exc)
+
+
 # ------------------------------------------------------------------------- posed mesh from map
 @pytest.mark.parametrize("category", CATEGORIES)
 def test_posed_mesh_reproduces_a_rasterised_mesh(category):

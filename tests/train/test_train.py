@@ -102,6 +102,12 @@ def test_prior_run_and_resume(runs, tmp_path, capsys):
     assert steps_logged(prior / "loss.jsonl") == [1, 2, 3]
     meta = json.loads((prior / "checkpoint" / "config.json").read_text())["metadata"]
     assert meta["uv_resolution"] == 16 and len(meta["normaliser"]["scale"]) == 4
+    assert meta["frame"] == "body"  # the default frame of a new prior run
+    # A run keeps its frame: resuming it in the other frame is refused in one line.
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "steps=4", "prior.frame=world",
+                       *TINY_PRIOR], capsys)
+    assert code == 2 and "trained in the body frame" in err and len(err.strip().splitlines()) == 1, err
+    assert json.loads((prior / "checkpoint" / "state.json").read_text())["step"] == 3
 
 
 def test_resume_false_starts_afresh(runs, tmp_path, capsys):
@@ -161,6 +167,7 @@ def test_bundle_with_isp_only(runs, tmp_path, capsys):
     ([], "missing required value task"),
     (["task=prior", f"data.root={FIXTURE}", "data.uv_resolution=20"], "divisible by 8"),
     (["task=bundle"], "bundle.isp_run"),
+    (["task=prior", f"data.root={FIXTURE}", "prior.frame=camera"], "prior.frame must be world or body"),
 ])
 def test_bad_override_one_line_writes_nothing(argv, needle, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
