@@ -4,8 +4,10 @@
 observed, the position of the nearest observed cell (in UV space, same panel first; a panel with
 no observation borrows from the other panel at the same (u, v), since front and back share their
 side seams there). It isolates what the DISP prior adds over naive filling. Its pattern (panel mask
-M and rest mesh) comes from the sample's ground truth (``rest_from: oracle``), so the comparison
-measures completion alone; it is therefore a synthetic-data baseline, like the oracles.
+M and rest mesh) comes either from the sample's ground truth (``rest_from: oracle``, the default: the
+comparison then measures completion alone, and it is a synthetic-data baseline like the oracles) or
+from the ISP of a DISP bundle fitted to M~ exactly as ``disp`` fits it (``rest_from: isp``: the same
+z*, M and G_rest as DISP, so DISP and this baseline differ only in how U~ is completed).
 """
 
 from __future__ import annotations
@@ -14,20 +16,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dmap.errors import InputError
+from dmap.errors import ConfigError, InputError
 from dmap.hookspecs import hookimpl
 
 
 @dataclass
 class NearestFillConfig:
-    """Nearest-neighbour completion of U~ inside the ground-truth panel mask.
+    """Nearest-neighbour completion of U~ inside a panel mask.
 
     Attributes:
-        rest_from: where the pattern and rest mesh come from; only ``oracle`` for now.
+        rest_from: where the pattern (M and the rest mesh) comes from: ``oracle`` (the sample's
+            ground truth) or ``isp`` (the latent fit of the ``disp`` prior with its default settings
+            and the bundle ``weights``).
+        weights: the DISP bundle of ``rest_from=isp`` (folder or asset URI).
+        threads: torch CPU threads of the latent fit (0 = leave torch's setting).
     """
 
     name: str = "nearest_fill"
     rest_from: str = "oracle"
+    weights: str = "builtin://weights/disp-v1"
+    threads: int = 0
 
 
 def nearest_fill(partial_uv: np.ndarray, partial_mask: np.ndarray, panel_mask: np.ndarray) -> np.ndarray:
@@ -54,8 +62,13 @@ class NearestFillPrior:
     _input = None
 
     def __init__(self, config: NearestFillConfig) -> None:
-        if config.rest_from != "oracle":
-            raise InputError(f"garment_prior.rest_from={config.rest_from!r}; only 'oracle' is available")
+        if config.rest_from not in ("oracle", "isp"):
+            raise ConfigError(f"garment_prior.rest_from={config.rest_from!r} is not one of oracle, isp")
+        self.isp = None
+        if config.rest_from == "isp":
+            from dmap_plugins.disp import DISPConfig, DISPPrior
+
+            self.isp = DISPPrior(DISPConfig(weights=config.weights, threads=int(config.threads), device="cpu"))
 
     def begin(self, inp) -> None:
         self._input = inp
@@ -64,21 +77,25 @@ class NearestFillPrior:
         from dmap.geometry.garment import posed_mesh_from_uv_map
         from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
 
-        truth = getattr(self._input, "ground_truth", None)
-        if truth is None:
-            raise InputError("garment_prior=nearest_fill uses the ground-truth pattern; it needs a synthetic sample")
-        R = partial.resolution
-        _, panel_mask = truth.uv_map(R)
+        if self.isp is not None:
+            rest_garment = self.isp.fit_rest(partial, category)
+            panel_mask, rest = rest_garment.panel_mask, rest_garment.mesh
+        else:
+            truth = getattr(self._input, "ground_truth", None)
+            if truth is None:
+                raise InputError("garment_prior=nearest_fill uses the ground-truth pattern; it needs a synthetic "
+                                 "sample (or set garment_prior.rest_from=isp)")
+            _, panel_mask = truth.uv_map(partial.resolution)
+            g = truth.garment
+            rest = GarmentMeshData(g.category, truth.rest_vertices.copy(), g.panel_uv,
+                                   g.panel_side.astype(np.int64), g.faces, g.vertex_of_panel)
+            rest_garment = RestGarment(np.zeros(1, np.float32), panel_mask, rest)
         filled = nearest_fill(np.asarray(partial.positions), np.asarray(partial.mask), panel_mask)
-        g = truth.garment
-        rest = GarmentMeshData(g.category, truth.rest_vertices.copy(), g.panel_uv, g.panel_side.astype(np.int64),
-                               g.faces, g.vertex_of_panel)
         posed = posed_mesh_from_uv_map(rest, filled, panel_mask)
-        return PriorResult(RestGarment(np.zeros(1, np.float32), panel_mask, rest),
-                           PosedGarment(posed, filled, panel_mask))
+        return PriorResult(rest_garment, PosedGarment(posed, filled, panel_mask))
 
 
 @hookimpl
 def dmap_register_components(registry):
     registry.add("garment_prior", "nearest_fill", NearestFillPrior, NearestFillConfig,
-                 "baseline: nearest-neighbour completion of U~ in the true panel mask")
+                 "baseline: nearest-neighbour completion of U~ in the true (or ISP-fitted) panel mask")

@@ -353,40 +353,36 @@ class DISPPrior:
                              f"they cover: {', '.join(w.categories)}")
 
     # ------------------------------------------------------------------------------------ fit
-    def fit(self, partial, category: str, body):
-        """Recover z*, M, G_rest from M~ and complete U~ into U^ and G (paper Sec. 4.3.1-2).
+    def fit_rest(self, partial, category: str, timings: dict | None = None):
+        """Steps 1-2 alone: z* by Eq. (z) from M~, the complete panel mask M and G_rest.
 
         Args:
-            partial: ``PartialUVMap``: U~ ``(2, 3, R, R)`` metres and M~ ``(2, R, R)`` bool.
+            partial: ``PartialUVMap`` (only its mask M~ is read).
             category: garment category.
-            body: the body estimate: a prior trained in the body frame (``DISPWeights.frame``)
-                completes ``U~`` in the frame of this body (``dmap.geometry.frames.body_frame``).
+            timings: if given, receives the seconds of ``latent_fit`` and ``rest_mesh``.
 
         Returns:
-            ``PriorResult``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
-            ``posed = PosedGarment(G, U^ (2, 3, R, R), mask (2, R, R))``.
+            ``RestGarment(z* (D,), M (2, R, R) bool, G_rest)``.
 
         Raises:
             InputError: wrong resolution or unknown category.
-            NumericalError: NaN in the latent fit or the sampler, or an empty fitted panel.
+            NumericalError: NaN in the latent fit, an empty fitted panel, or a pattern that cannot
+                be meshed.
         """
         import numpy as np
         import torch
 
         from dmap._checks import to_numpy
-        from dmap.diffusion.guidance import complete_uv_map
-        from dmap.geometry.garment import posed_mesh_from_uv_map
         from dmap.isp.fit import LatentFitConfig, fit_latent_to_mask
         from dmap.isp.meshing import rest_garment_from_latent
-        from dmap.types import PosedGarment, PriorResult, RestGarment
+        from dmap.types import RestGarment
 
         self._check_inputs(partial, category)
         cfg, w = self.config, self.weights
+        timings = {} if timings is None else timings
         isp = w.isp[category]
         isp_category = category if len(isp.config.categories) > 1 else None
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
-        partial_uv = np.asarray(to_numpy(partial.positions), dtype=np.float32)
-        timings: dict[str, float] = {}
 
         # 1. Eq. (z): z* and the complete panel mask M.
         t0 = time.perf_counter()
@@ -414,6 +410,39 @@ class DISPPrior:
             raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
                                  "garment_prior.grid_resolution or lower lambda_area") from None
         timings["rest_mesh"] = time.perf_counter() - t0
+        latent = z.detach().cpu().numpy().astype(np.float32).reshape(-1)
+        return RestGarment(latent, panel_mask, rest_mesh)
+
+    def fit(self, partial, category: str, body):
+        """Recover z*, M, G_rest from M~ and complete U~ into U^ and G (paper Sec. 4.3.1-2).
+
+        Args:
+            partial: ``PartialUVMap``: U~ ``(2, 3, R, R)`` metres and M~ ``(2, R, R)`` bool.
+            category: garment category.
+            body: the body estimate: a prior trained in the body frame (``DISPWeights.frame``)
+                completes ``U~`` in the frame of this body (``dmap.geometry.frames.body_frame``).
+
+        Returns:
+            ``PriorResult``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
+            ``posed = PosedGarment(G, U^ (2, 3, R, R), mask (2, R, R))``.
+
+        Raises:
+            InputError: wrong resolution or unknown category.
+            NumericalError: NaN in the latent fit or the sampler, or an empty fitted panel.
+        """
+        import numpy as np
+
+        from dmap._checks import to_numpy
+        from dmap.diffusion.guidance import complete_uv_map
+        from dmap.geometry.garment import posed_mesh_from_uv_map
+        from dmap.types import PosedGarment, PriorResult
+
+        timings: dict[str, float] = {}
+        rest = self.fit_rest(partial, category, timings)
+        cfg, w = self.config, self.weights
+        panel_mask, rest_mesh = rest.panel_mask, rest.mesh
+        partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
+        partial_uv = np.asarray(to_numpy(partial.positions), dtype=np.float32)
 
         # 3. U^ by guided reverse diffusion from U~, M~ and M (in the prior's frame).
         t0 = time.perf_counter()
@@ -451,8 +480,6 @@ class DISPPrior:
         timings["posed_mesh"] = time.perf_counter() - t0
         self.timings = timings
 
-        latent = z.detach().cpu().numpy().astype(np.float32).reshape(-1)
-        rest = RestGarment(latent, panel_mask, rest_mesh)
         return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
 
 

@@ -9,14 +9,16 @@ completion adds over skinning.
 * ``rest_from: oracle``: the rest garment is the synthetic sample's ground truth
   (``sample.rest_vertices`` on the topology ``sample.garment``), so the baseline measures the
   deformation alone; it needs a synthetic sample (a synthetic-data baseline, like the oracles).
-* ``rest_from: isp``: G_rest from an ISP latent fit of M~; not available yet.
+* ``rest_from: isp``: G_rest and its pattern from the ISP latent fit of M~ of a DISP bundle, exactly
+  as the ``disp`` prior fits them (``DISPPrior.fit_rest``): the paper's ISP baseline, which needs no
+  ground truth.
 
 The garment's skinning weights come from the ``k`` nearest vertices of the A-pose body of the
 estimated shape (hands and head never lend weights, nor the arms to a skirt or trousers), diffused
 over the garment mesh by ``smoothing`` iterations so that a skirt blends the two legs instead of
 splitting between them. The body model is the one named by the estimate's ``params["resolution"]``
-(``"full"`` when absent). The skinned garment is then turned by the sample's view rotation (the
-synthetic sample's ``view_angle`` about world y, as its posed ground truth is; 0 without a sample).
+(``"full"`` when absent). The skinned garment is then placed in the world by the body's frame
+(``dmap.geometry.frames.body_frame``: for a synthetic sample, its view rotation).
 """
 
 from __future__ import annotations
@@ -42,7 +44,9 @@ class IspSkinningConfig:
 
     Attributes:
         rest_from: where G_rest comes from: ``oracle`` (the sample's ground truth) or ``isp``
-            (an ISP latent fit; needs DISP weights, not available yet).
+            (the ISP latent fit of the DISP bundle ``weights``, with the ``disp`` prior's defaults).
+        weights: the DISP bundle of ``rest_from=isp`` (folder or asset URI).
+        threads: torch CPU threads of the latent fit (0 = leave torch's setting).
         k: nearest body vertices whose weights each garment vertex averages.
         smoothing: iterations of weight diffusion along the garment mesh (0: none).
     """
@@ -51,6 +55,8 @@ class IspSkinningConfig:
     rest_from: str = "oracle"
     k: int = 8
     smoothing: int = 50
+    weights: str = "builtin://weights/disp-v1"
+    threads: int = 0
 
 
 class IspSkinningPrior:
@@ -58,9 +64,6 @@ class IspSkinningPrior:
     _input = None
 
     def __init__(self, config: IspSkinningConfig) -> None:
-        if config.rest_from == "isp":
-            raise ConfigError("garment_prior.rest_from=isp needs DISP weights (an ISP model), which are not "
-                              "available yet; use garment_prior.rest_from=oracle")
         if config.rest_from not in REST_SOURCES:
             raise ConfigError(f"garment_prior.rest_from={config.rest_from!r}; choose one of {', '.join(REST_SOURCES)}")
         if int(config.k) < 1 or int(config.smoothing) < 0:
@@ -68,6 +71,11 @@ class IspSkinningPrior:
                               f"smoothing={config.smoothing}")
         self.k = int(config.k)
         self.smoothing = int(config.smoothing)
+        self.isp = None
+        if config.rest_from == "isp":
+            from dmap_plugins.disp import DISPConfig, DISPPrior
+
+            self.isp = DISPPrior(DISPConfig(weights=config.weights, threads=int(config.threads), device="cpu"))
 
     def begin(self, inp) -> None:
         self._input = inp
@@ -82,10 +90,9 @@ class IspSkinningPrior:
     def fit(self, partial, category, body):
         from dmap.geometry.skinning import body_skinning, skin_garment
         from dmap.synth.body import PART_NAMES, BodyModel
-        from dmap.geometry.frames import rotation_y
+        from dmap.geometry.frames import body_frame
         from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
 
-        truth = self._truth()
         params = body.params
         if "shape" not in params or "pose" not in params:
             raise InputError(f"garment_prior=isp_skinning needs a body estimate with 'shape' and 'pose' "
@@ -96,18 +103,23 @@ class IspSkinningPrior:
         excluded = _NEVER + (_ARMS if category in _LOWER_BODY else ())
         body_mask = ~np.isin(skinning.part_ids, [PART_NAMES.index(p) + 1 for p in excluded])
 
-        g = truth.garment
-        rest_vertices = np.asarray(truth.rest_vertices, np.float32)
-        posed = skin_garment(rest_vertices, g.mesh_faces, skinning, k=self.k, smoothing=self.smoothing,
-                             body_mask=body_mask)
-        angle = float(getattr(truth, "view_angle", 0.0))
-        posed = (posed @ rotation_y(angle).T).astype(np.float32)
-
-        side = np.asarray(g.panel_side).astype(np.int64)
-        rest_mesh = GarmentMeshData(g.category, rest_vertices.copy(), g.panel_uv, side, g.faces, g.vertex_of_panel)
-        posed_mesh = GarmentMeshData(g.category, posed, g.panel_uv, side, g.faces, g.vertex_of_panel)
-        _, panel_mask = truth.uv_map(partial.resolution, rest=True)
-        return PriorResult(RestGarment(np.zeros(1, np.float32), panel_mask, rest_mesh), PosedGarment(posed_mesh))
+        if self.isp is not None:
+            rest = self.isp.fit_rest(partial, category)
+        else:
+            truth = self._truth()
+            g = truth.garment
+            side = np.asarray(g.panel_side).astype(np.int64)
+            _, panel_mask = truth.uv_map(partial.resolution, rest=True)
+            rest = RestGarment(np.zeros(1, np.float32), panel_mask,
+                               GarmentMeshData(g.category, np.asarray(truth.rest_vertices, np.float32).copy(),
+                                               g.panel_uv, side, g.faces, g.vertex_of_panel))
+        m = rest.mesh
+        welded_faces = np.asarray(m.vertex_of_panel)[np.asarray(m.faces)]
+        posed = skin_garment(np.asarray(m.vertices, np.float32), welded_faces, skinning, k=self.k,
+                             smoothing=self.smoothing, body_mask=body_mask)
+        posed = body_frame(body).to_world(posed)
+        posed_mesh = GarmentMeshData(m.category, posed, m.panel_uv, m.panel_side, m.faces, m.vertex_of_panel)
+        return PriorResult(rest, PosedGarment(posed_mesh))
 
 
 @hookimpl

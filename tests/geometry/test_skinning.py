@@ -136,14 +136,38 @@ def test_skinned_rest_garment_is_close_to_the_ground_truth(category, low_model):
     assert cd < 2.0, cd  # fixture poses are mild: 0.3-0.8 cm here (skirt: drape dynamics skinning lacks)
 
 
-def test_prior_rejects_unavailable_rest_sources():
+def test_prior_rejects_unavailable_rest_sources(tmp_path):
+    from dmap.errors import ModelFileError
     from dmap_plugins.skinning import IspSkinningConfig, IspSkinningPrior
 
-    with pytest.raises(ConfigError, match="DISP weights") as info:
-        IspSkinningPrior(IspSkinningConfig(rest_from="isp"))
+    with pytest.raises(ModelFileError, match="no DISP weights") as info:
+        IspSkinningPrior(IspSkinningConfig(rest_from="isp", weights=str(tmp_path / "none")))
     assert "\n" not in str(info.value)
     with pytest.raises(ConfigError, match="rest_from"):
         IspSkinningPrior(IspSkinningConfig(rest_from="nope"))
+
+
+@pytest.mark.parametrize("prior_name", ["isp_skinning", "nearest_fill"])
+def test_baselines_with_the_isp_pattern_need_no_ground_truth(prior_name):
+    """rest_from=isp: the shipped bundle's ISP fits the pattern to M~, so neither baseline reads the
+    sample's ground truth (it is removed from the input here) and both stay close to the garment."""
+    from types import SimpleNamespace
+
+    from dmap.evaluate import observe_with_oracles
+    from dmap.registry import build_registry
+    from dmap.synth.dataset import load_sample
+
+    registry = build_registry(autoload=False)
+    entry = registry.get("garment_prior", prior_name)
+    prior = entry.factory(entry.config_class(name=prior_name, rest_from="isp", threads=1))
+    truth = load_sample(FIXTURE / "shirt" / "000000.npz")
+    observations = observe_with_oracles([truth], 64)[0]  # the oracles read the truth; the prior must not
+    prior.begin(SimpleNamespace(ground_truth=None))
+    result = prior.fit(observations.partial_uv, "shirt", observations.body)
+    assert result.rest.latent.shape[0] > 1  # z*, not the oracle's placeholder
+    metrics = truth.evaluate(SimpleNamespace(garment=result.posed))
+    assert np.isfinite(list(metrics.values())).all()
+    assert metrics["chamfer_cm"] < 4.0 and metrics["iou"] > 0.7, metrics
 
 
 def test_isp_only_experiment_runs_end_to_end():
@@ -163,10 +187,10 @@ def test_isp_only_experiment_runs_end_to_end():
     inp = load_input(FIXTURE / "skirt" / "000000.npz")
     result = pipeline.run(inp)
     assert result.prior.posed.uv_map is None
-    assert result.garment.mesh.vertices.shape == inp.ground_truth.garment_vertices.shape
+    assert result.prior.rest.latent.shape[0] > 1  # rest_from=isp: G_rest from z*, its own topology
     metrics = inp.ground_truth.evaluate(result)
     assert np.isfinite(list(metrics.values())).all()
-    assert metrics["chamfer_cm"] < 2.0 and metrics["iou"] > 0.8
+    assert metrics["chamfer_cm"] < 2.5 and metrics["iou"] > 0.7  # ISP rest garment: 1.6 cm, 0.82 here
 
 
 def test_plugin_import_is_cheap():
