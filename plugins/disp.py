@@ -49,6 +49,7 @@ _GUIDANCE = ("exact", "jacobian_free")
 _OUTPUT_MASKS = ("panel", "intersect", "predicted")
 _INITS = ("mean", "iou", "objective")
 _STARTS = ("noise", "nearest_fill")
+_RHO_SCHEDULES = ("constant", "sqrt_alpha_bar")
 _DEVICES = ("auto", "cpu", "cuda")
 STEP_NAMES = ("latent_fit", "rest_mesh", "uv_completion", "posed_mesh")
 """Keys of :attr:`DISPPrior.timings`, the four steps of the module docstring."""
@@ -80,6 +81,16 @@ class DISPConfig:
             (``benchmarks/disp_prior.py --split val --per-category 1 --ddim-steps 25 [--set rho=3]``).
         rho: guidance step size; 0 = automatic (``dmap.diffusion.guidance.default_rho``:
             ``2.5 |M~| / steps``).
+        rho_schedule: ``"constant"`` (the paper) or ``"sqrt_alpha_bar"`` (``rho`` scaled by
+            ``sqrt(alpha_bar_t)``, so the correction does not grow as the noise level rises;
+            ``dmap.diffusion.guidance.DISPGuidance``). *Deviation*: the default is
+            ``"sqrt_alpha_bar"``; with 25 DDIM steps a constant ``rho`` kicks ``x_t`` up to 160x
+            harder in the first (noisiest) steps than in the last ones. With disp-v1 on 4 validation
+            garments (Jacobian-free, automatic rho) it lowered CD from 3.8 to 2.64 cm with both views
+            and from 13.5 to 7.0 cm with the front view only; the automatic rho was the best of
+            30, 100, auto, 500, 1000 (7.2, 3.2, 2.6, 5.9, 11.1 cm)
+            (``benchmarks/disp_prior.py --split val --per-category 1 --ddim-steps 25
+            --fit-iterations 50 [--front-only] --set rho_schedule=constant|sqrt_alpha_bar [--set rho=R]``).
         normalise_step: DPS step rule ``rho / L``.
         output_mask: mask of ``U^``: ``"panel"`` (default) = ISP's ``M``, so ``U^`` has a position in
             every cell of the recovered pattern and each vertex of ``G_rest`` (whose pattern is ``M``)
@@ -111,6 +122,7 @@ class DISPConfig:
     eta: float = 0.0
     guidance_mode: str = "jacobian_free"
     rho: float = 0.0
+    rho_schedule: str = "sqrt_alpha_bar"
     normalise_step: bool = False
     output_mask: str = "panel"
     start: str = "noise"
@@ -129,7 +141,7 @@ def _check_config(cfg: Any) -> None:
     """One-line ConfigError for an invalid setting."""
     for key, choices in (("sampler", _SAMPLERS), ("guidance_mode", _GUIDANCE),
                          ("output_mask", _OUTPUT_MASKS), ("init", _INITS), ("device", _DEVICES),
-                         ("start", _STARTS)):
+                         ("start", _STARTS), ("rho_schedule", _RHO_SCHEDULES)):
         value = _get(cfg, key)
         if value not in choices:
             raise ConfigError(f"garment_prior.{key}={value!r} is not one of {', '.join(choices)}")
@@ -458,6 +470,7 @@ class DISPPrior:
             schedule=w.schedule, sampler=str(_get(cfg, "sampler")), steps=int(_get(cfg, "steps")),
             eta=float(_get(cfg, "eta")), guidance_mode=str(_get(cfg, "guidance_mode")),
             rho=None if rho == 0 else rho, normalise_step=bool(_get(cfg, "normalise_step")),
+            rho_schedule=str(_get(cfg, "rho_schedule")),
             seed=int(_get(cfg, "seed")), output_mask=str(_get(cfg, "output_mask")),
             start=str(_get(cfg, "start")), strength=float(_get(cfg, "strength")),
             keep_observed=bool(_get(cfg, "keep_observed")), return_guidance=True)

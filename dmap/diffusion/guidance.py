@@ -52,7 +52,11 @@ __all__ = [
     "DISPGuidance",
     "default_rho",
     "complete_uv_map",
+    "RHO_SCHEDULES",
 ]
+
+RHO_SCHEDULES = ("constant", "sqrt_alpha_bar")
+"""How the guidance step size varies over the reverse process (:class:`DISPGuidance`)."""
 
 SENTINEL = -1.0
 """Value of empty UV cells, in metres (the UV map) and in the normalised network space alike."""
@@ -260,6 +264,10 @@ class DISPGuidance:
         mask_weight: Weight of the ``||M_hat - M||_1`` term.
         observed_within_panel: Keep only observed cells inside ``M`` (the authors' code intersects
             with a dilated ISP mask); off by default, as in the paper's equation.
+        rho_schedule: ``"constant"`` (the paper: the same ``rho`` at every step) or
+            ``"sqrt_alpha_bar"`` (``rho * sqrt(alpha_bar_t)``: the correction of ``x_t`` is then
+            ``rho * dL/dx0_hat`` in Jacobian-free mode, the same size at every noise level, instead
+            of growing as ``1 / sqrt(alpha_bar_t)``, about 160x at ``t = T``; not in the paper).
 
     Attributes:
         history: Mean loss ``L`` of each call, in call order.
@@ -278,9 +286,12 @@ class DISPGuidance:
         reduction: Literal["mean", "sum"] = "mean",
         mask_weight: float = 1.0,
         observed_within_panel: bool = False,
+        rho_schedule: Literal["constant", "sqrt_alpha_bar"] = "constant",
     ) -> None:
         if mode not in ("exact", "jacobian_free"):
             raise ValueError(f"DISPGuidance: mode {mode!r} not in ['exact', 'jacobian_free']")
+        if rho_schedule not in RHO_SCHEDULES:
+            raise ValueError(f"DISPGuidance: rho_schedule {rho_schedule!r} not in {list(RHO_SCHEDULES)}")
         if reduction not in ("mean", "sum"):
             raise ValueError(f"DISPGuidance: reduction {reduction!r} not in ['mean', 'sum']")
         uv = _as_tensor(partial_uv)
@@ -313,6 +324,7 @@ class DISPGuidance:
         self.normaliser = normaliser
         self.rho = float(rho)
         self.mode = mode
+        self.rho_schedule = rho_schedule
         self.normalise_step = normalise_step
         self.reduction = reduction
         self.mask_weight = float(mask_weight)
@@ -388,6 +400,8 @@ class DISPGuidance:
         loss = loss.detach()
         self.history.append(float(loss.mean()))
         step = torch.full_like(loss, self.rho)
+        if self.rho_schedule == "sqrt_alpha_bar":
+            step = step * sqrt_ab.to(step)
         if self.normalise_step:
             step = step / loss.clamp_min(1e-8)
         return (step.reshape(-1, 1, 1, 1) * grad).detach()
@@ -428,6 +442,7 @@ def complete_uv_map(
     eta: float = 0.0,
     guidance_mode: Literal["exact", "jacobian_free"] = "exact",
     rho: float | None = None,
+    rho_schedule: Literal["constant", "sqrt_alpha_bar"] = "constant",
     normalise_step: bool = False,
     reduction: Literal["mean", "sum"] = "mean",
     seed: int = 0,
@@ -454,6 +469,7 @@ def complete_uv_map(
         eta: DDIM stochasticity.
         guidance_mode: ``"exact"`` or ``"jacobian_free"``.
         rho: Guidance step size; default :func:`default_rho` (``2.5 * |M~| / steps``).
+        rho_schedule: ``"constant"`` or ``"sqrt_alpha_bar"`` (see :class:`DISPGuidance`).
         normalise_step: DPS step rule ``rho / L``.
         reduction: Loss reduction (see :class:`DISPGuidance`).
         seed: Seed of the initial noise and of stochastic steps.
@@ -481,7 +497,7 @@ def complete_uv_map(
     cat = category_index(category)
     guidance = DISPGuidance(partial_uv, partial_mask, panel_mask, cat, normaliser,
                             rho=0.0 if rho is None else rho, mode=guidance_mode,
-                            normalise_step=normalise_step, reduction=reduction)
+                            normalise_step=normalise_step, reduction=reduction, rho_schedule=rho_schedule)
     if rho is None:  # the steps that actually run: all of them, or the last strength * steps
         run = steps if start != "nearest_fill" else max(1, round(steps * float(strength)))
         guidance.rho = default_rho(run, guidance.num_observed)

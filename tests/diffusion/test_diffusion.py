@@ -210,6 +210,11 @@ class TestGuidance:
         torch.testing.assert_close(g(x_t, 0, eps, ab), ref / ab.sqrt())
         g.normalise_step = True  # DPS rule: rho / L
         torch.testing.assert_close(g(x_t, 0, eps, ab), ref / ab.sqrt() / g.loss(x0.detach()))
+        g.normalise_step = False
+        g.rho_schedule = "sqrt_alpha_bar"  # rho * sqrt(alpha_bar): the x0-space gradient itself
+        torch.testing.assert_close(g(x_t, 0, eps, ab), ref)
+        with pytest.raises(ValueError, match="rho_schedule"):
+            DISPGuidance(*_half_observed(maps[0], mask), mask, 0, UVNormaliser(), rho_schedule="cosine")
 
     @pytest.mark.parametrize("mode", ["exact", "jacobian_free"])
     def test_guidance_reduces_loss_untrained(self, mode):
