@@ -449,20 +449,21 @@ class DISPPrior:
         from dmap.geometry.garment import posed_mesh_from_uv_map
         from dmap.types import PosedGarment, PriorResult
 
+        cfg, w = self.config, self.weights
+        frame = None  # the prior's frame (a body-frame prior), estimated before any work is done
+        if w.frame == "body":
+            from dmap.geometry.frames import body_frame
+
+            frame = body_frame(body)
         timings: dict[str, float] = {}
         rest = self.fit_rest(partial, category, timings)
-        cfg, w = self.config, self.weights
         panel_mask, rest_mesh = rest.panel_mask, rest.mesh
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
         partial_uv = np.asarray(to_numpy(partial.positions), dtype=np.float32)
 
         # 3. U^ by guided reverse diffusion from U~, M~ and M (in the prior's frame).
         t0 = time.perf_counter()
-        frame = None
-        if w.frame == "body":
-            from dmap.geometry.frames import body_frame
-
-            frame = body_frame(body)
+        if frame is not None:
             partial_uv = frame.uv_to_local(partial_uv, partial_mask)
         rho = float(_get(cfg, "rho"))
         uv_map, uv_mask, guidance = complete_uv_map(
