@@ -101,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid-resolution", type=int, default=64, help="DISP rest-mesh grid")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="any other DISPConfig field, e.g. --set keep_observed=true (repeatable)")
+    p.add_argument("--modes", nargs="+", default=[g for g, _ in GUIDANCE], choices=[g for g, _ in GUIDANCE],
+                   help="guidance modes to run (default: both)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--front-only", action="store_true", help="U~ from the front view only")
     p.add_argument("--out", default=None, help="also write the Markdown table here")
@@ -136,10 +138,11 @@ def main(argv: Sequence[str] | None = None) -> str:
     observed = observe(samples, R, use_back_view=not args.front_only)
     truth_masks = [s.uv_map(R)[1] for s in samples]
 
+    guidance = [(g, label) for g, label in GUIDANCE if g in args.modes]
     settings = []
     if args.full:
-        settings += [("ddpm", args.ddpm_steps, g, f"DDPM {args.ddpm_steps}, {label}") for g, label in GUIDANCE]
-    settings += [("ddim", n, g, f"DDIM {n}, {label}") for n in args.ddim_steps for g, label in GUIDANCE]
+        settings += [("ddpm", args.ddpm_steps, g, f"DDPM {args.ddpm_steps}, {label}") for g, label in guidance]
+    settings += [("ddim", n, g, f"DDIM {n}, {label}") for n in args.ddim_steps for g, label in guidance]
 
     # Warm-up (first calls of torch kernels and of the ray caster), not timed.
     s0, p0, b0 = observed[0]

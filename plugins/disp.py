@@ -72,7 +72,13 @@ class DISPConfig:
         grid_resolution: cells per side of the UV grid that is clipped into ``G_rest``.
         sampler: ``"ddim"`` or ``"ddpm"``.
         steps: sampler steps (network evaluations).
-        eta: DDIM stochasticity (0 = deterministic).
+        eta: DDIM stochasticity (0 = deterministic, 1 = the DDPM posterior noise on the
+            shortened schedule). *Deviation* from DDIM's usual 0: the default is 1; with disp-v1
+            on 12 validation garments (25 steps, Jacobian-free, ``rho_schedule=sqrt_alpha_bar``)
+            CD 1.69 vs 2.55 cm with both views and 5.1 vs 7.2 cm front only; with 50 steps eta = 1
+            was worse (4.2 vs 2.6 cm), so the two are tuned together
+            (``benchmarks/disp_prior.py --split val --per-category 3 --ddim-steps 25 50
+            --fit-iterations 50 --modes jacobian_free [--front-only] --set eta=0.0|1.0``).
         guidance_mode: ``"exact"`` (through the UNet, as in the paper) or ``"jacobian_free"``
             (``eps`` held constant: no backward pass, about half the cost per step). The default
             is ``"jacobian_free"`` because with the shipped prior (disp-v1) exact guidance did not
@@ -119,7 +125,7 @@ class DISPConfig:
     grid_resolution: int = 64
     sampler: str = "ddim"
     steps: int = 25
-    eta: float = 0.0
+    eta: float = 1.0
     guidance_mode: str = "jacobian_free"
     rho: float = 0.0
     rho_schedule: str = "sqrt_alpha_bar"
