@@ -174,6 +174,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _settings(config) -> dict:
+    """The prior's settings as a JSON-ready dict (a DISPConfig dataclass or a mapping)."""
+    import dataclasses
+
+    return dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config)
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     """Make the figure; returns the JSON payload (also written next to the PNG)."""
     from PIL import Image, ImageDraw
@@ -284,9 +291,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "figure": out.name,
         "command": "python examples/completion_figure.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "data": str(args.data), "split": args.split, "weights": str(prior.weights.root),
-        "disp": {"sampler": args.sampler, "steps": args.steps, "guidance_mode": args.guidance,
-                 "iterations": args.iterations, "grid_resolution": args.grid_resolution, "seed": args.seed,
-                 "device": prior.device, **extra},
+        "disp": {**_settings(prior.config), "device": prior.device},  # every DISPConfig field used
         "observations": "front view only (PipelineSettings(use_back_view=False)), oracle estimators",
         "columns": list(COLUMNS),
         "median_chamfer_cm": {"nearest_fill": med("nearest_fill"), "disp": med("disp")},
