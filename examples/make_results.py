@@ -68,9 +68,10 @@ def main() -> None:
             sections.append(md + f"\n`{command}`\n")
             print(md)
             del data
+    per_category = f" --per-category {args.per_category}" if args.per_category else ""
     header = f"""# Results
 
-Produced by `python examples/make_results.py --data {Path(args.data).name if Path(args.data).is_absolute() else args.data} --split {args.split}` on {date.today().isoformat()}.
+Produced by `python examples/make_results.py --data {Path(args.data).name if Path(args.data).is_absolute() else args.data} --split {args.split}{per_category}` on {date.today().isoformat()}.
 Medians per category over the `{args.split}` split of the synthetic dataset (`docs/data.md`).
 CD: Chamfer distance in cm (10k area-uniform samples per surface, symmetric mean of L2 distances,
 `dmap.metrics`); IoU: silhouette IoU of the rendered reconstruction against the rendered ground
