@@ -81,10 +81,11 @@ class DISPConfig:
             --fit-iterations 50 --modes jacobian_free [--front-only] --set eta=0.0|1.0``).
         guidance_mode: ``"exact"`` (through the UNet, as in the paper) or ``"jacobian_free"``
             (``eps`` held constant: no backward pass, about half the cost per step). The default
-            is ``"jacobian_free"`` because with the shipped prior (disp-v1) exact guidance did not
-            converge: on 4 validation garments (both views, 25 DDIM steps) CD 13.9 cm at the
-            automatic rho and 9.0 cm at rho = 3, against 3.8 cm Jacobian-free
-            (``benchmarks/disp_prior.py --split val --per-category 1 --ddim-steps 25 [--set rho=3]``).
+            is ``"jacobian_free"`` because with the shipped prior (disp-v1) exact guidance is
+            worse: with a constant rho and eta = 0 it did not converge (4 validation garments,
+            both views, 25 DDIM steps: 13.9 cm at the automatic rho, 9.0 cm at rho = 3, against
+            3.8 cm Jacobian-free); with the current defaults it gives 2.26 cm against 1.59 cm on
+            the 4 test garments of docs/benchmarks.md (``benchmarks/disp_prior.py --per-category 1``).
         rho: guidance step size; 0 = automatic (``dmap.diffusion.guidance.default_rho``:
             ``2.5 |M~| / steps``).
         rho_schedule: ``"constant"`` (the paper) or ``"sqrt_alpha_bar"`` (``rho`` scaled by
