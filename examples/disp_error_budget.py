@@ -52,29 +52,23 @@ def main(argv: Sequence[str] | None = None) -> dict:
     from dmap.evaluate import choose_samples, observe_with_oracles
     from dmap.geometry.garment import posed_mesh_from_uv_map
     from dmap.geometry.uvmap import fill_nearest
-    from dmap.isp.fit import LatentFitConfig, fit_latent_to_mask, panel_iou
-    from dmap.isp.meshing import rest_garment_from_latent
+    from dmap.isp.fit import panel_iou
     from dmap.types import CATEGORIES, PosedGarment
-    from dmap_plugins.disp import DISPConfig, load_disp_weights
+    from dmap_plugins.disp import DISPConfig, DISPPrior
 
     args = build_parser().parse_args(argv)
     torch.set_num_threads(args.threads)
-    w = load_disp_weights(args.weights)
+    prior = DISPPrior(DISPConfig(weights=args.weights, threads=args.threads, device="cpu"))
+    w = prior.weights
     R = w.resolution
-    d = DISPConfig()
-    fit_cfg = LatentFitConfig(lambda_area=d.lambda_area, lambda_z=d.lambda_z, iterations=d.iterations,
-                              lr=d.lr, init=d.init)
     samples = [s for s in choose_samples(args.data, args.split, args.per_category) if s.category in w.categories]
     partials = [o.partial_uv for o in observe_with_oracles(samples, R, not args.front_only)]
     gen = torch.Generator().manual_seed(args.seed)
     rows = []
     for s, partial in zip(samples, partials):
         U, M = s.uv_map(R)
-        isp = w.isp[s.category]
-        cat_arg = s.category if len(isp.config.categories) > 1 else None
-        fitted = fit_latent_to_mask(isp, torch.as_tensor(np.asarray(partial.mask).astype(bool)), cat_arg, fit_cfg)
-        panel = fitted.panel_mask.numpy()
-        rest = rest_garment_from_latent(isp, fitted.latent, cat_arg, d.grid_resolution).to_mesh_data(s.category)
+        fitted = prior.fit_rest(partial, s.category)  # steps 1-2 of DISP with its default settings
+        panel, rest = fitted.panel_mask, fitted.mesh
         region = panel | M
         truth_on_isp = posed_mesh_from_uv_map(rest, fill_nearest(U, M, region), region)
         m = s.evaluate(SimpleNamespace(garment=PosedGarment(truth_on_isp)))
