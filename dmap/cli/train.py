@@ -81,6 +81,7 @@ class ISPSettings:
     garments_per_step: int = 8
     points_per_garment: int = 1024
     atlas_points_per_garment: int = 512
+    atlas_jitter: float = 1.0
     pool_size: int = 16_384
     weight_sdf: float = 1.0
     weight_label: float = 0.05
@@ -271,10 +272,12 @@ def isp_train_config(s: TrainSettings, label_names: Sequence[str] | None = None)
                           category_embedding_dim=i.category_embedding_dim)
         for name in ("garments_per_step", "points_per_garment", "atlas_points_per_garment", "pool_size"):
             _check(getattr(i, name) >= 1, f"isp.{name} must be >= 1, got {getattr(i, name)}")
+        _check(0.0 <= i.atlas_jitter <= 1.0,
+               f"isp.atlas_jitter must be in [0, 1] (cell sizes), got {i.atlas_jitter}")
         return ISPTrainConfig(
             model=model, steps=_task_steps(s), garments_per_step=i.garments_per_step,
             points_per_garment=i.points_per_garment, atlas_points_per_garment=i.atlas_points_per_garment,
-            pool_size=i.pool_size, weight_sdf=i.weight_sdf, weight_label=i.weight_label,
+            atlas_jitter=i.atlas_jitter, pool_size=i.pool_size, weight_sdf=i.weight_sdf, weight_label=i.weight_label,
             weight_atlas=i.weight_atlas, lambda_latent=i.lambda_latent, lr_net=i.lr_net,
             lr_latent=i.lr_latent, lr_decay_final=i.lr_decay_final, seed=s.seed,
             log_every=i.log_every, checkpoint_every=i.checkpoint_every, progress=s.progress)

@@ -7,8 +7,15 @@ Per step, for a batch of garments:
   points plus Gaussian noise at two scales). Targets are computed once per garment into a pool.
 * Label loss: cross-entropy of the nearest-boundary label of each panel, on pool points within
   ``label_band`` of that panel's boundary.
-* Atlas loss: L1 between the atlas output and the normalised rest position at UV-map cell centres
-  inside the rest mask (the UV-map form of the rest garment, ``(2, 3, R, R)`` + ``(2, R, R)``).
+* Atlas loss: L1 between the atlas output and the normalised rest position inside the rest mask
+  (the UV-map form of the rest garment, ``(2, 3, R, R)`` + ``(2, R, R)``). Points are drawn
+  uniformly over the cells, not at the cell centres alone (``atlas_jitter``): a point is a cell
+  centre moved by up to half a cell, and its target is the bilinear interpolation of the four
+  surrounding cell centres (the cell centre itself where one of them is outside the rest mask).
+  Trained on the centres alone, the atlas is only pinned down on that lattice, where the top
+  Fourier features of the UV encoding take a few fixed values; between the centres (the nodes of the
+  meshing grid, say) it was free, and rest meshes came out crumpled (median dihedral angle of
+  80-120 degrees, against 5-11 degrees for the simulated rest garments).
 * Latent regulariser: ``lambda_latent * mean ||z||^2``.
 
 Adam with separate learning rates for networks and latent codes. Checkpoints (model as safetensors +
@@ -36,7 +43,7 @@ from dmap.isp.networks import DEFAULT_CATEGORIES, ISPConfig, ISPModel, load_isp,
 from dmap.train.data import truncate_log
 from dmap.isp.sdf import PanelShape, cell_centres, polygon_sdf_and_label, sample_boundary
 
-__all__ = ["ISPGarment", "ISPTrainConfig", "train_isp", "garment_positions_stats"]
+__all__ = ["ISPGarment", "ISPTrainConfig", "train_isp", "garment_positions_stats", "jittered_atlas_targets"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,9 @@ class ISPTrainConfig:
         garments_per_step: garments per batch.
         points_per_garment: pattern-net UV samples per garment and step.
         atlas_points_per_garment: atlas samples (UV-map cells) per garment and step.
+        atlas_jitter: largest offset of an atlas sample from its cell centre, in cell sizes
+            (uniform in ``[-jitter / 2, jitter / 2]`` per axis); 1 covers the cells, 0 trains on the
+            cell centres alone (the behaviour before this option, e.g. of the ``disp-v1`` bundle).
         pool_size: precomputed SDF samples per garment.
         near_boundary_fraction: fraction of the pool drawn near the boundaries.
         boundary_sigmas: standard deviations of the near-boundary noise (UV units).
@@ -90,6 +100,7 @@ class ISPTrainConfig:
     garments_per_step: int = 8
     points_per_garment: int = 1024
     atlas_points_per_garment: int = 512
+    atlas_jitter: float = 1.0
     pool_size: int = 16_384
     near_boundary_fraction: float = 0.6
     boundary_sigmas: tuple[float, ...] = (0.01, 0.05)
@@ -207,6 +218,75 @@ def _build_atlas_targets(dataset: Sequence[ISPGarment], mean: np.ndarray, scale:
     return torch.as_tensor(out, dtype=torch.float32), torch.as_tensor(counts)
 
 
+def _build_atlas_maps(dataset: Sequence[ISPGarment], mean: np.ndarray, scale: np.ndarray,
+                      categories: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Normalised rest maps of the garments that have one.
+
+    Returns:
+        ``(maps (A, 2, 3, R, R) float32, valid (A, 2, R, R) bool, row (G,) int64)``: ``row[g]`` is
+        garment ``g``'s index in ``maps`` (-1 for pattern-only garments).
+    """
+    maps, valid, row = [], [], []
+    for g in dataset:
+        if g.rest_uv_map is None:
+            row.append(-1)
+            continue
+        c = categories.index(g.category)
+        m = np.asarray(g.rest_uv_map, dtype=np.float64)
+        maps.append((m - mean[c][None, :, None, None]) / scale[c])
+        valid.append(np.asarray(g.rest_mask, dtype=bool))
+        row.append(len(maps) - 1)
+    if not maps:
+        return torch.zeros((0, 2, 3, 1, 1)), torch.zeros((0, 2, 1, 1), dtype=torch.bool), \
+            torch.as_tensor(row, dtype=torch.int64)
+    return (torch.as_tensor(np.stack(maps), dtype=torch.float32),
+            torch.as_tensor(np.stack(valid)), torch.as_tensor(row, dtype=torch.int64))
+
+
+def jittered_atlas_targets(rows: torch.Tensor, map_index: torch.Tensor, maps: torch.Tensor,
+                           valid: torch.Tensor, jitter: float,
+                           generator: torch.Generator | None = None
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Moves atlas samples off their cell centres and interpolates their targets.
+
+    Each sample moves by ``jitter * (2 / R) * U(-1/2, 1/2)`` per axis; its target becomes the
+    bilinear interpolation of the four cell centres around the new point. Samples for which one of
+    those four cells is outside ``valid`` (or outside the map) stay at their cell centre with their
+    own target, so no target is extrapolated across the panel boundary.
+
+    Args:
+        rows: ``(N, 6)`` samples at cell centres: ``(u, v, side, x, y, z)`` (normalised positions).
+        map_index: ``(N,)`` index of each sample's garment in ``maps``.
+        maps: ``(A, 2, 3, R, R)`` normalised rest maps (panel 0 front, row 0 at ``v = 1``).
+        valid: ``(A, 2, R, R)`` cells with a rest position.
+        jitter: largest offset in cell sizes, in ``[0, 1]``.
+        generator: RNG.
+
+    Returns:
+        ``(uv (N, 2), target (N, 3))``.
+    """
+    uv, xyz = rows[:, :2], rows[:, 3:]
+    if jitter <= 0 or len(rows) == 0:
+        return uv, xyz
+    r = maps.shape[-1]
+    h = 2.0 / r
+    q = uv + (torch.rand(uv.shape, generator=generator, dtype=uv.dtype) - 0.5) * (jitter * h)
+    px = (q[:, 0] + 1.0) / h - 0.5                  # continuous column index (cell centres at j)
+    py = (1.0 - q[:, 1]) / h - 0.5                  # continuous row index
+    j0, i0 = px.floor().long(), py.floor().long()
+    fx, fy = px - j0, py - i0
+    ok = (i0 >= 0) & (j0 >= 0) & (i0 < r - 1) & (j0 < r - 1)
+    i0, j0 = i0.clamp(0, r - 2), j0.clamp(0, r - 2)
+    p = (rows[:, 2] < 0).long()
+    target = torch.zeros_like(xyz)
+    for di, dj in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        w = (fy if di else 1.0 - fy) * (fx if dj else 1.0 - fx)
+        ok &= valid[map_index, p, i0 + di, j0 + dj]
+        target += w[:, None] * maps[map_index, p, :, i0 + di, j0 + dj]
+    keep = ok[:, None]
+    return torch.where(keep, q, uv), torch.where(keep, target, xyz)
+
+
 def _checkpoint_paths(out_dir: Path) -> dict[str, Path]:
     return {"model": out_dir / "checkpoint.safetensors",
             "optimizer": out_dir / "checkpoint_optimizer.pt",
@@ -236,6 +316,8 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
     """
     if not dataset:
         raise InputError("train_isp: empty dataset")
+    if not 0.0 <= config.atlas_jitter <= 1.0:
+        raise ConfigError(f"train_isp: atlas_jitter must be in [0, 1] (cell sizes), got {config.atlas_jitter}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -267,6 +349,7 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
 
     pool_uv, pool_sdf, pool_lab = _build_pool(dataset, config, mcfg.num_labels)
     atlas_rows, atlas_counts = _build_atlas_targets(dataset, mean, scale, mcfg.categories)
+    atlas_maps, atlas_valid, atlas_map_row = _build_atlas_maps(dataset, mean, scale, mcfg.categories)
     has_atlas = bool((atlas_counts > 0).any())
     atlas_ids = torch.nonzero(atlas_counts > 0).flatten()
     n_garments = len(dataset)
@@ -310,10 +393,13 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
                     r = torch.rand((len(g_ok), m), generator=gen)
                     aidx = (r * atlas_counts[g_ok, None]).long()
                     rows = atlas_rows[g_ok[:, None], aidx].reshape(-1, 6)
+                    a_uv, a_xyz = jittered_atlas_targets(
+                        rows, atlas_map_row[g_ok].repeat_interleave(m), atlas_maps, atlas_valid,
+                        config.atlas_jitter, gen)
                     za = model.latents(g_ok).repeat_interleave(m, dim=0)
                     cat_a = model.garment_category[g_ok].repeat_interleave(m)
-                    pred = model.atlas(rows[:, :2], rows[:, 2], za, cat_a, normalised=True)
-                    loss_atlas = (pred - rows[:, 3:]).abs().mean()
+                    pred = model.atlas(a_uv, rows[:, 2], za, cat_a, normalised=True)
+                    loss_atlas = (pred - a_xyz).abs().mean()
             loss_latent = (zg ** 2).sum(1).mean()
             loss = (config.weight_sdf * loss_sdf + config.weight_label * loss_label
                     + config.weight_atlas * loss_atlas + config.lambda_latent * loss_latent)

@@ -259,3 +259,69 @@ def test_panels_from_synth_pattern():
                 mid = seg.points[len(seg.points) // 2 - 1: len(seg.points) // 2 + 1].mean(0)
                 s, lab = polygon_sdf_and_label(mid[None], panel)
                 assert abs(s[0]) < 1e-9 and names[lab[0]] == seg.label
+
+
+def _affine_maps(r: int, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rest maps holding an affine function of (u, v) per panel, for exact bilinear targets."""
+    from dmap.isp.sdf import cell_centres
+
+    c = cell_centres(r)                                              # (R, R, 2)
+    front = np.stack([0.3 * c[..., 0] - 0.1 * c[..., 1], 0.2 * c[..., 1] + 0.05, 0.7 * c[..., 0]])
+    back = np.stack([-0.4 * c[..., 0], 0.1 * c[..., 0] + 0.6 * c[..., 1], np.full((r, r), -0.2)])
+    maps = torch.as_tensor(np.stack([front, back])[None], dtype=torch.float32)
+    return maps, torch.as_tensor(mask[None])
+
+
+def _centre_rows(maps: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    from dmap.isp.sdf import cell_centres
+
+    r = maps.shape[-1]
+    c = torch.as_tensor(cell_centres(r), dtype=torch.float32)
+    rows = []
+    for p, side in ((0, 1.0), (1, -1.0)):
+        m = valid[0, p]
+        xyz = maps[0, p].permute(1, 2, 0)[m]
+        rows.append(torch.cat([c[m], torch.full((len(xyz), 1), side), xyz], 1))
+    return torch.cat(rows)
+
+
+def test_atlas_jitter_moves_samples_and_interpolates_exactly():
+    from dmap.train.isp import jittered_atlas_targets
+
+    r = 16
+    mask = np.zeros((2, r, r), dtype=bool)
+    mask[:, 3:13, 2:14] = True
+    maps, valid = _affine_maps(r, mask)
+    rows = _centre_rows(maps, valid)
+    gen = torch.Generator().manual_seed(0)
+    uv, target = jittered_atlas_targets(rows, torch.zeros(len(rows), dtype=torch.int64), maps, valid, 1.0, gen)
+    moved = (uv - rows[:, :2]).abs().amax(1) > 1e-6
+    assert moved.float().mean() > 0.5                         # interior samples leave the lattice
+    assert (uv - rows[:, :2]).abs().max() <= 0.5 * 2.0 / r + 1e-6   # by at most half a cell
+    # an affine field is reproduced exactly by bilinear interpolation
+    u, v = uv[:, 0], uv[:, 1]
+    front = torch.stack([0.3 * u - 0.1 * v, 0.2 * v + 0.05, 0.7 * u], 1)
+    back = torch.stack([-0.4 * u, 0.1 * u + 0.6 * v, torch.full_like(u, -0.2)], 1)
+    expected = torch.where((rows[:, 2] > 0)[:, None], front, back)
+    assert torch.allclose(target, expected, atol=1e-5)
+    # samples whose neighbourhood leaves the mask stay put with their own target
+    still = ~moved
+    assert still.any()
+    assert torch.equal(target[still], rows[still, 3:])
+
+
+def test_atlas_jitter_zero_is_the_cell_centres():
+    from dmap.train.isp import jittered_atlas_targets
+
+    r = 8
+    maps, valid = _affine_maps(r, np.ones((2, r, r), dtype=bool))
+    rows = _centre_rows(maps, valid)
+    uv, target = jittered_atlas_targets(rows, torch.zeros(len(rows), dtype=torch.int64), maps, valid, 0.0)
+    assert torch.equal(uv, rows[:, :2]) and torch.equal(target, rows[:, 3:])
+
+
+def test_atlas_jitter_out_of_range_is_refused(dataset, tmp_path):
+    from dmap.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="atlas_jitter"):
+        train_isp(dataset, ISPTrainConfig(steps=1, atlas_jitter=2.0, progress=False), tmp_path)

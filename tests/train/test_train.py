@@ -168,6 +168,7 @@ def test_bundle_with_isp_only(runs, tmp_path, capsys):
     (["task=prior", f"data.root={FIXTURE}", "data.uv_resolution=20"], "divisible by 8"),
     (["task=bundle"], "bundle.isp_run"),
     (["task=prior", f"data.root={FIXTURE}", "prior.frame=camera"], "prior.frame must be world or body"),
+    (["task=isp", f"data.root={FIXTURE}", "isp.atlas_jitter=1.5"], "isp.atlas_jitter must be in [0, 1]"),
 ])
 def test_bad_override_one_line_writes_nothing(argv, needle, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
