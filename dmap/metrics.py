@@ -17,6 +17,10 @@ Conventions, fixed here for every number the project reports:
   of the other mesh; symmetric mean ``0.5 * (mean_a + mean_b)``. By default the absolute cosine
   ``|cos|`` (as in Occupancy Networks, insensitive to face orientation; in [0, 1]); ``signed=True``
   keeps the sign (in [-1, 1]; a surface against its flipped copy gives -1).
+* **Mesh roughness**, :func:`median_dihedral_deg`: the median angle in degrees between the normals
+  of the two faces at each interior edge of one mesh (0 for a flat sheet). Not a paper metric: it
+  tells a smooth garment (simulated drapes: 5-11 degrees at 2 cm edges) from a crumpled one, which
+  CD and NC at 10,000 samples hardly see.
 
 Inputs may be numpy arrays or torch tensors (detached, moved to the CPU); results are python floats.
 """
@@ -29,7 +33,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-__all__ = ["sample_surface", "chamfer_distance_cm", "mask_iou", "normal_consistency"]
+__all__ = ["sample_surface", "chamfer_distance_cm", "mask_iou", "normal_consistency", "median_dihedral_deg"]
 
 
 def _np(array: Any, name: str) -> np.ndarray:
@@ -206,3 +210,19 @@ def normal_consistency(mesh_a, mesh_b, num_samples: int = 10_000, seed: int = 0,
     if not signed:
         cos_a, cos_b = np.abs(cos_a), np.abs(cos_b)
     return float(0.5 * (cos_a.mean() + cos_b.mean()))
+
+
+def median_dihedral_deg(mesh: Any) -> float:
+    """Median angle between the normals of adjacent faces (see the module docstring).
+
+    Args:
+        mesh: ``(vertices (V, 3), faces (F, 3))`` or an object with ``.vertices``/``.faces``.
+
+    Returns:
+        Degrees in ``[0, 180]``, over the edges shared by two faces; NaN when no edge is.
+    """
+    import trimesh
+
+    v, f = _as_mesh(mesh, "mesh")
+    angles = trimesh.Trimesh(v, f, process=False).face_adjacency_angles
+    return float(np.degrees(np.median(angles))) if len(angles) else float("nan")

@@ -7,7 +7,8 @@ import pytest
 import torch
 import trimesh
 
-from dmap.metrics import chamfer_distance_cm, mask_iou, normal_consistency, sample_surface
+from dmap.metrics import (chamfer_distance_cm, mask_iou, median_dihedral_deg, normal_consistency,
+                          sample_surface)
 
 
 def unit_square(n: int = 4, z: float = 0.0):
@@ -111,3 +112,16 @@ def test_normal_consistency_sphere_and_flipped_plane():
     assert normal_consistency((v, f), (v, flipped)) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="mesh"):
         normal_consistency(v, (v, f))
+
+
+def test_median_dihedral_flat_icosahedron_and_folded_grid():
+    assert median_dihedral_deg(unit_square(5)) == pytest.approx(0.0, abs=1e-6)
+    ico = trimesh.creation.icosahedron()
+    # between face normals of a regular icosahedron: 180 - 138.19 degrees
+    assert median_dihedral_deg(ico) == pytest.approx(180.0 - np.degrees(np.arccos(-np.sqrt(5) / 3)), abs=1e-4)
+    v, f = unit_square(9)
+    rng = np.random.default_rng(0)
+    v = v.copy()
+    v[:, 2] = rng.uniform(-0.2, 0.2, len(v))          # crumpled: noise as large as the edges
+    assert median_dihedral_deg((v, f)) > 30.0
+    assert np.isnan(median_dihedral_deg((np.eye(3), np.array([[0, 1, 2]]))))

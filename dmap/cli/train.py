@@ -494,6 +494,41 @@ def isp_iou(model: Any, garments: Sequence[Any], resolution: int, per_category: 
     return {c: round(float(np.mean(v)), 4) for c, v in seen.items() if v}
 
 
+def isp_rest_roughness(model: Any, garments: Sequence[Any], per_category: int,
+                       grid_resolution: int = 64) -> dict[str, float]:
+    """Median dihedral angle (degrees) of the rest meshes ISP makes from its training latents.
+
+    The simulated rest garments have 5-11 degrees at 2 cm edges; far larger values mean a crumpled
+    atlas (see ``atlas_jitter`` in ``dmap.train.isp``).
+
+    Args:
+        model: the trained ``ISPModel`` (latent ``i`` belongs to ``garments[i]``).
+        garments: its training garments; only those with a rest map are used.
+        per_category: at most this many garments per category (the first ones).
+        grid_resolution: meshing grid of ``rest_garment_from_latent``.
+
+    Returns:
+        ``{category: median over its garments}``.
+    """
+    import numpy as np
+
+    from dmap.isp.meshing import rest_garment_from_latent
+    from dmap.metrics import median_dihedral_deg
+
+    seen: dict[str, list[float]] = {}
+    for gi, g in enumerate(garments):
+        scores = seen.setdefault(g.category, [])
+        if g.rest_uv_map is None or len(scores) >= per_category:
+            continue
+        try:
+            mesh = rest_garment_from_latent(model, model.latents.weight[gi].detach(), g.category,
+                                            grid_resolution)
+        except ValueError:
+            continue
+        scores.append(median_dihedral_deg((mesh.vertices, mesh.mesh_faces)))
+    return {c: round(float(np.median(v)), 2) for c, v in seen.items() if v}
+
+
 def run_isp(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
     """``task=isp``: trains ISP on the samples' patterns and rest UV maps (+ pattern-only garments)."""
     from dmap.train.data import LABEL_VOCABULARY, isp_garments, warn_missing
@@ -524,6 +559,7 @@ def run_isp(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
     logs = _read_jsonl(out / "losses.jsonl", step)
     metrics = {"step": step, "final": logs[-1] if logs else None,
                "iou": isp_iou(model, garments, r, s.isp.iou_garments_per_category),
+               "rest_dihedral_deg": isp_rest_roughness(model, garments, 4),
                "seconds": round(seconds, 2),
                "seconds_per_step": _seconds_per_step(logs, start, "elapsed_s")}
     _write_metrics(out, metrics)

@@ -67,6 +67,9 @@ def test_isp_run_folder(runs):
     assert len(run["data"]["sha256"]) == 64
     metrics = json.loads((isp / "metrics.json").read_text())
     assert set(metrics["iou"]) == {"skirt", "trousers", "shirt", "open_shirt"}  # skirt: pattern-only
+    # rest-mesh roughness of the garments with a rest map (a 2-step model may mesh none)
+    assert set(metrics["rest_dihedral_deg"]) <= {"trousers", "shirt", "open_shirt"}
+    assert all(0.0 <= d <= 180.0 for d in metrics["rest_dihedral_deg"].values())
 
 
 def test_isp_resume_continues_the_step_counter(runs, tmp_path, capsys):
