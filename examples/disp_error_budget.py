@@ -11,6 +11,9 @@ For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in 
   of its panel mask M with the true one; and the garment obtained by reading the *true* UV map U
   at the vertices of the ISP's rest mesh G_rest (the true U filled by nearest cells where M exceeds
   the true mask). Its CD / IoU / NC are what a perfect UV prior could reach with this ISP.
+* **Rest garment**: G_rest itself against the simulated rest garment (settled on the rest body):
+  CD, NC and the median dihedral angle of both (``dmap.metrics.median_dihedral_deg``). The posed
+  DISP garment does not read these positions, but the ISP baseline and the refinement do.
 * **UV prior**: the single-step reconstruction ``x0_hat`` of the true map noised to
   t = 50, 200, 500 and 800: the position error (cm, mean over the true mask) and the accuracy of the
   mask channel, i.e. how well the prior denoises garments at each noise level.
@@ -53,6 +56,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     from dmap.geometry.garment import posed_mesh_from_uv_map
     from dmap.geometry.uvmap import fill_nearest
     from dmap.isp.fit import panel_iou
+    from dmap.metrics import chamfer_distance_cm, median_dihedral_deg, normal_consistency
     from dmap.types import CATEGORIES, PosedGarment
     from dmap_plugins.disp import DISPConfig, DISPPrior
 
@@ -72,8 +76,15 @@ def main(argv: Sequence[str] | None = None) -> dict:
         region = panel | M
         truth_on_isp = posed_mesh_from_uv_map(rest, fill_nearest(U, M, region), region)
         m = s.evaluate(SimpleNamespace(garment=PosedGarment(truth_on_isp)))
+        isp_rest = (rest.vertices, rest.vertex_of_panel[rest.faces])
+        true_rest = (s.rest_vertices, s.garment.vertex_of_panel[s.garment.faces])
         row = {"sample": f"{s.category}/{s.index:06d}", "observed_fraction": float((np.asarray(partial.mask) & M).sum() / M.sum()),
-               "panel_iou": panel_iou(panel, M), "true_uv_on_isp_mesh": m, "prior": {}}
+               "panel_iou": panel_iou(panel, M), "true_uv_on_isp_mesh": m,
+               "rest": {"chamfer_cm": chamfer_distance_cm(isp_rest, true_rest),
+                        "normal_consistency": normal_consistency(isp_rest, true_rest),
+                        "dihedral_deg": median_dihedral_deg(isp_rest),
+                        "true_dihedral_deg": median_dihedral_deg(true_rest)},
+               "prior": {}}
         c = CATEGORIES.index(s.category)
         x0 = w.normaliser.encode(s.uv_map(R, frame=w.frame)[0], M, c)[None]  # the prior's own frame
         inside = x0[0, 3] > 0
@@ -89,7 +100,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                                     "mask_accuracy": float(((x0_hat[0, 3] > 0) == inside).float().mean())}
         rows.append(row)
         print(f"{row['sample']}: observed {row['observed_fraction']:.2f}, M IoU {row['panel_iou']:.3f}, "
-              f"true U on the ISP mesh CD {m['chamfer_cm']:.2f} cm IoU {m['iou']:.3f}; prior x0 error "
+              f"true U on the ISP mesh CD {m['chamfer_cm']:.2f} cm IoU {m['iou']:.3f}; G_rest CD "
+              f"{row['rest']['chamfer_cm']:.2f} cm NC {row['rest']['normal_consistency']:.2f} dihedral "
+              f"{row['rest']['dihedral_deg']:.0f} deg (true {row['rest']['true_dihedral_deg']:.0f}); prior x0 error "
               + ", ".join(f"t={t} {row['prior'][str(t)]['position_error_cm']:.1f} cm" for t in TIMESTEPS), flush=True)
 
     def med(get):
@@ -99,6 +112,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                "median_panel_iou": med(lambda r: r["panel_iou"]),
                "median_true_uv_on_isp_mesh": {k: med(lambda r, k=k: r["true_uv_on_isp_mesh"][k])
                                               for k in ("chamfer_cm", "iou", "normal_consistency")},
+               "median_rest": {k: med(lambda r, k=k: r["rest"][k])
+                               for k in ("chamfer_cm", "normal_consistency", "dihedral_deg", "true_dihedral_deg")},
                "median_prior_position_error_cm": {str(t): med(lambda r, t=t: r["prior"][str(t)]["position_error_cm"])
                                                   for t in TIMESTEPS},
                "samples": rows}
