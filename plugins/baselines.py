@@ -18,6 +18,7 @@ import numpy as np
 
 from dmap.errors import ConfigError, InputError
 from dmap.hookspecs import hookimpl
+from dmap_plugins.assets import DEFAULT_WEIGHTS
 
 
 @dataclass
@@ -34,7 +35,7 @@ class NearestFillConfig:
 
     name: str = "nearest_fill"
     rest_from: str = "oracle"
-    weights: str = "builtin://weights/disp-v1"
+    weights: str = DEFAULT_WEIGHTS
     threads: int = 0
 
 

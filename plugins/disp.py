@@ -41,6 +41,7 @@ from typing import Any
 
 from dmap.errors import ConfigError, InputError, ModelFileError, NumericalError
 from dmap.hookspecs import hookimpl
+from dmap_plugins.assets import DEFAULT_WEIGHTS
 
 __all__ = ["DISPConfig", "DISPPrior", "DISPWeights", "load_disp_weights"]
 
@@ -116,7 +117,7 @@ class DISPConfig:
     """
 
     name: str = "disp"
-    weights: str = "builtin://weights/disp-v1"
+    weights: str = DEFAULT_WEIGHTS
     uv_resolution: int = 0
     iterations: int = 50
     lr: float = 3e-2

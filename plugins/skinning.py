@@ -29,6 +29,7 @@ import numpy as np
 
 from dmap.errors import ConfigError, InputError
 from dmap.hookspecs import hookimpl
+from dmap_plugins.assets import DEFAULT_WEIGHTS
 
 REST_SOURCES = ("oracle", "isp")
 
@@ -55,7 +56,7 @@ class IspSkinningConfig:
     rest_from: str = "oracle"
     k: int = 8
     smoothing: int = 50
-    weights: str = "builtin://weights/disp-v1"
+    weights: str = DEFAULT_WEIGHTS
     threads: int = 0
 
 

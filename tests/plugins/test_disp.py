@@ -278,13 +278,12 @@ def test_dmap_plugins_lists_disp_without_torch(cli_env):
 def test_reconstruct_without_weights_fails_in_one_line(tmp_path, cli_env):
     from conftest import script
 
-    if (Path(__file__).resolve().parents[2] / "plugins" / "assets" / "weights" / "disp-v1").exists():
-        pytest.skip("builtin DISP weights are shipped")
-    out = subprocess.run([script("dmap-reconstruct"), "garment_prior=disp", f"output_dir={tmp_path / 'out'}",
+    out = subprocess.run([script("dmap-reconstruct"), "garment_prior=disp",
+                          "garment_prior.weights=builtin://weights/not-shipped", f"output_dir={tmp_path / 'out'}",
                           f"hydra.run.dir={tmp_path / 'run'}"], env=cli_env, cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 1, out.stderr
     last = out.stderr.strip().splitlines()[-1]
-    assert last == ("dmap: error: no DISP weights at builtin://weights/disp-v1: train them with dmap-train "
+    assert last == ("dmap: error: no DISP weights at builtin://weights/not-shipped: train them with dmap-train "
                     "(docs/training.md) or set garment_prior.weights=<folder>"), out.stderr
     assert not (tmp_path / "out").exists()
