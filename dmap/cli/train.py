@@ -4,7 +4,7 @@ Usage::
 
     dmap-train task=isp data.root=data/synth out_dir=runs/isp steps=2000     # ISP (paper Sec. 3.1)
     dmap-train task=prior data.root=data/synth out_dir=runs/prior            # UV prior (Sec. 3.2)
-    dmap-train task=bundle bundle.isp_run=runs/isp bundle.prior_run=runs/prior bundle.name=disp-v1
+    dmap-train task=bundle bundle.isp_run=runs/isp bundle.prior_run=runs/prior bundle.name=disp-v3
 
 Rerunning the same command continues from the run folder's checkpoint (with the samples recorded
 in its ``run.json``); ``resume=false`` starts afresh. ``device=auto`` trains the prior on CUDA when
@@ -142,7 +142,7 @@ class BundleSettings:
             stored in; they are cast back to float32 on loading. Halves the shipped file.
     """
 
-    name: str = "disp-v1"
+    name: str = "disp-local"
     isp_run: Optional[str] = None
     prior_run: Optional[str] = None
     prior_weights: str = "ema"
@@ -224,7 +224,7 @@ def validate(s: TrainSettings) -> None:
         _check(b.isp_run is not None or b.prior_run is not None,
                "task=bundle needs bundle.isp_run=<ISP run folder> and/or bundle.prior_run=<prior run folder>")
         _check(bool(b.name) and "/" not in b.name and "\\" not in b.name and not b.name.startswith("."),
-               f"bundle.name {b.name!r} must be a plain folder name, e.g. disp-v1")
+               f"bundle.name {b.name!r} must be a plain folder name, e.g. disp-v3")
         _check(b.prior_weights in ("ema", "raw"), f"bundle.prior_weights must be ema or raw, got {b.prior_weights!r}")
         _check(b.prior_dtype in ("float32", "float16"),
                f"bundle.prior_dtype must be float32 or float16, got {b.prior_dtype!r}")
