@@ -66,12 +66,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
     w = prior.weights
     R = w.resolution
     samples = [s for s in choose_samples(args.data, args.split, args.per_category) if s.category in w.categories]
-    partials = [o.partial_uv for o in observe_with_oracles(samples, R, not args.front_only)]
+    observed = observe_with_oracles(samples, R, not args.front_only)
     gen = torch.Generator().manual_seed(args.seed)
     rows = []
-    for s, partial in zip(samples, partials):
+    for s, obs in zip(samples, observed):
+        partial = obs.partial_uv
         U, M = s.uv_map(R)
-        fitted = prior.fit_rest(partial, s.category)  # steps 1-2 of DISP with its default settings
+        fitted = prior.fit_rest(partial, s.category, body=obs.body)  # steps 1-2 of DISP, its default settings
         panel, rest = fitted.panel_mask, fitted.mesh
         region = panel | M
         truth_on_isp = posed_mesh_from_uv_map(rest, fill_nearest(U, M, region), region)

@@ -79,7 +79,7 @@ class NearestFillPrior:
         from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
 
         if self.isp is not None:
-            rest_garment = self.isp.fit_rest(partial, category)
+            rest_garment = self.isp.fit_rest(partial, category, body=body)
             panel_mask, rest = rest_garment.panel_mask, rest_garment.mesh
         else:
             truth = getattr(self._input, "ground_truth", None)

@@ -373,19 +373,23 @@ class DISPPrior:
                              f"they cover: {', '.join(w.categories)}")
 
     # ------------------------------------------------------------------------------------ fit
-    def fit_rest(self, partial, category: str, timings: dict | None = None):
+    def fit_rest(self, partial, category: str, timings: dict | None = None, body=None):
         """Steps 1-2 alone: z* by Eq. (z) from M~, the complete panel mask M and G_rest.
 
         Args:
             partial: ``PartialUVMap`` (only its mask M~ is read).
             category: garment category.
             timings: if given, receives the seconds of ``latent_fit`` and ``rest_mesh``.
+            body: the body estimate; an ISP trained with ``rest_anchor="joint"`` places G_rest on
+                this body's rest pose (``dmap.isp.anchor``) and needs its anny ``shape``. Ignored
+                by ISPs with absolute rest positions.
 
         Returns:
             ``RestGarment(z* (D,), M (2, R, R) bool, G_rest)``.
 
         Raises:
-            InputError: wrong resolution or unknown category.
+            InputError: wrong resolution or unknown category; no body (parameters) for an
+                anchored ISP.
             NumericalError: NaN in the latent fit, an empty fitted panel, or a pattern that cannot
                 be meshed.
         """
@@ -393,6 +397,7 @@ class DISPPrior:
         import torch
 
         from dmap._checks import to_numpy
+        from dmap.isp.anchor import rest_anchor_point
         from dmap.isp.fit import LatentFitConfig, fit_latent_to_mask
         from dmap.isp.meshing import rest_garment_from_latent
         from dmap.types import RestGarment
@@ -402,6 +407,9 @@ class DISPPrior:
         timings = {} if timings is None else timings
         isp = w.isp[category]
         isp_category = category if len(isp.config.categories) > 1 else None
+        anchor = None
+        if isp.config.rest_anchor == "joint":
+            anchor = rest_anchor_point(getattr(body, "params", None), category)
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
 
         # 1. Eq. (z): z* and the complete panel mask M.
@@ -424,8 +432,8 @@ class DISPPrior:
         # 2. G_rest from z* (ISP meshing, sewing and atlas).
         t0 = time.perf_counter()
         try:
-            rest_mesh = rest_garment_from_latent(isp, z, isp_category,
-                                                 int(_get(cfg, "grid_resolution"))).to_mesh_data(category)
+            rest_mesh = rest_garment_from_latent(isp, z, isp_category, int(_get(cfg, "grid_resolution")),
+                                                 anchor=anchor).to_mesh_data(category)
         except ValueError as exc:
             raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
                                  "garment_prior.grid_resolution or lower lambda_area") from None
@@ -464,7 +472,7 @@ class DISPPrior:
 
             frame = body_frame(body)
         timings: dict[str, float] = {}
-        rest = self.fit_rest(partial, category, timings)
+        rest = self.fit_rest(partial, category, timings, body)
         panel_mask, rest_mesh = rest.panel_mask, rest.mesh
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
         partial_uv = np.asarray(to_numpy(partial.positions), dtype=np.float32)

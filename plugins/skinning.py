@@ -105,7 +105,7 @@ class IspSkinningPrior:
         body_mask = ~np.isin(skinning.part_ids, [PART_NAMES.index(p) + 1 for p in excluded])
 
         if self.isp is not None:
-            rest = self.isp.fit_rest(partial, category)
+            rest = self.isp.fit_rest(partial, category, body=body)
         else:
             truth = self._truth()
             g = truth.garment

@@ -23,7 +23,8 @@ def fixture_samples():
 
 def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: int = 60,
                       isp_width: int = 32, isp_depth: int = 2, prior_channels: tuple[int, int] = (8, 16),
-                      normaliser_file: bool = False, frame: str | None = None) -> Path:
+                      normaliser_file: bool = False, frame: str | None = None,
+                      rest_anchor: str = "none") -> Path:
     """Write a DISP bundle to ``out_dir`` (scratch files go to ``work``).
 
     Args:
@@ -36,6 +37,8 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
             accepted place) instead of the prior's metadata.
         frame: record this prior frame (``"world"``/``"body"``) in the metadata and fit the
             normaliser in it; ``None`` records none (read as ``"world"``).
+        rest_anchor: the ISP's ``rest_anchor`` (``"joint"``: rest positions relative to the
+            fixture bodies' anchor joints).
 
     Returns:
         The bundle folder.
@@ -44,6 +47,7 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
 
     from dmap.diffusion.guidance import UVNormaliser
     from dmap.diffusion.unet import DenoiserModel, UNetConfig, save_denoiser
+    from dmap.isp.anchor import rest_anchor_point
     from dmap.isp.networks import ISPConfig
     from dmap.isp.sdf import panels_from_pattern, pattern_label_names
     from dmap.train.isp import ISPGarment, ISPTrainConfig, train_isp
@@ -57,10 +61,12 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
     for s in samples:
         front, back = panels_from_pattern(s.pattern, names)
         rest_uv, rest_mask = s.uv_map(resolution, rest=True)
-        garments.append(ISPGarment(front, back, s.category, rest_uv, rest_mask))
+        anchor = rest_anchor_point(s.body_params, s.category) if rest_anchor == "joint" else None
+        garments.append(ISPGarment(front, back, s.category, rest_uv, rest_mask, anchor))
     cfg = ISPTrainConfig(
         model=ISPConfig(latent_dim=8, width=isp_width, depth=isp_depth, num_frequencies=4,
-                        label_names=names, categories=CATEGORIES, conditioning="embedding"),
+                        label_names=names, categories=CATEGORIES, conditioning="embedding",
+                        rest_anchor=rest_anchor),
         steps=isp_steps, garments_per_step=4, points_per_garment=256 * isp_depth,
         atlas_points_per_garment=64 * isp_depth, pool_size=1024 * 2 ** (isp_depth - 1),
         lr_net=5e-3, lr_latent=1e-2, log_every=isp_steps, checkpoint_every=10_000, progress=False)

@@ -55,12 +55,16 @@ class DataSettings:
         categories: categories to train on.
         split: ``train`` (default), ``val``, ``test`` or ``all``.
         uv_resolution: ``R`` of the UV maps (ISP atlas targets; the prior's ``(4, R, 2R)`` input).
+        sample_list: a ``run.json`` of an earlier run: train on exactly its frozen sample list
+            (from ``root``) instead of selecting by ``categories`` and ``split``, e.g. to fine-tune a
+            run's model into a new run folder on the same garments.
     """
 
     root: str = MISSING
     categories: List[str] = field(default_factory=lambda: list(CATEGORIES))
     split: str = "train"
     uv_resolution: int = 64
+    sample_list: Optional[str] = None
 
 
 @dataclass
@@ -93,6 +97,8 @@ class ISPSettings:
     log_every: int = 50
     checkpoint_every: int = 500
     iou_garments_per_category: int = 32
+    rest_anchor: str = "joint"
+    init_from: Optional[str] = None
 
 
 @dataclass
@@ -239,6 +245,8 @@ def validate(s: TrainSettings) -> None:
         _check(s.isp.extra_patterns_per_category >= 0, "isp.extra_patterns_per_category must be >= 0")
         _check(s.isp.log_every >= 1 and s.isp.checkpoint_every >= 1,
                "isp.log_every and isp.checkpoint_every must be >= 1")
+        _check(s.isp.init_from is None or Path(s.isp.init_from).is_file(),
+               f"isp.init_from={s.isp.init_from} is not a file; name an ISP model (isp.safetensors of a run)")
         isp_train_config(s)
     else:
         unet = unet_config(s)
@@ -269,7 +277,7 @@ def isp_train_config(s: TrainSettings, label_names: Sequence[str] | None = None)
                           num_frequencies=i.num_frequencies,
                           label_names=tuple(label_names or LABEL_VOCABULARY),
                           categories=tuple(CATEGORIES), conditioning="embedding",
-                          category_embedding_dim=i.category_embedding_dim)
+                          category_embedding_dim=i.category_embedding_dim, rest_anchor=i.rest_anchor)
         for name in ("garments_per_step", "points_per_garment", "atlas_points_per_garment", "pool_size"):
             _check(getattr(i, name) >= 1, f"isp.{name} must be >= 1, got {getattr(i, name)}")
         _check(0.0 <= i.atlas_jitter <= 1.0,
@@ -279,7 +287,7 @@ def isp_train_config(s: TrainSettings, label_names: Sequence[str] | None = None)
             points_per_garment=i.points_per_garment, atlas_points_per_garment=i.atlas_points_per_garment,
             atlas_jitter=i.atlas_jitter, pool_size=i.pool_size, weight_sdf=i.weight_sdf, weight_label=i.weight_label,
             weight_atlas=i.weight_atlas, lambda_latent=i.lambda_latent, lr_net=i.lr_net,
-            lr_latent=i.lr_latent, lr_decay_final=i.lr_decay_final, seed=s.seed,
+            lr_latent=i.lr_latent, lr_decay_final=i.lr_decay_final, seed=s.seed, init_from=i.init_from,
             log_every=i.log_every, checkpoint_every=i.checkpoint_every, progress=s.progress)
     except ConfigError:
         raise
@@ -394,7 +402,26 @@ def _prepare_run(s: TrainSettings, out: Path) -> Any:
             _log(f"dmap-train: resuming with the {len(samples)} samples recorded in {out / RUN_FILE} "
                  f"(the data folder now has {len(asked)}; train into a new out_dir to use them)")
         return samples
+    if s.data.sample_list is not None:
+        return _frozen_samples(s)
     return select_samples(s.data.root, s.data.categories, s.data.split)
+
+
+def _frozen_samples(s: TrainSettings) -> Any:
+    """The sample list frozen in ``data.sample_list`` (a run.json), read from ``data.root``."""
+    from dmap.train.data import SampleList
+
+    path = Path(s.data.sample_list)
+    try:
+        frozen = SampleList.from_dict(json.loads(path.read_text())["samples"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"data.sample_list={path}: not a readable dmap-train run.json ({exc})") from None
+    samples = SampleList.from_dict(dict(frozen.to_dict(), root=str(s.data.root)))
+    missing = [p for p in samples.paths() if not p.is_file()]
+    if missing:
+        raise InputError(f"data.sample_list={path}: {len(missing)} of its samples are not in data.root="
+                         f"{s.data.root}, e.g. {missing[0]}")
+    return samples
 
 
 def _clear_run(s: TrainSettings, out: Path) -> None:
@@ -542,7 +569,7 @@ def run_isp(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
     try:
         garments = isp_garments(samples.dataset(), r, s.isp.extra_patterns_per_category, s.seed,
                                 categories=samples.categories, label_names=LABEL_VOCABULARY,
-                                progress=s.progress)
+                                progress=s.progress, rest_anchor=s.isp.rest_anchor)
     except ValueError as exc:
         if "label_names" not in str(exc):
             raise
@@ -792,7 +819,11 @@ def _preflight(argv: Sequence[str]) -> None:
         from dmap.train.data import select_samples
 
         out = _default_out_dir(s)
-        if not (out / RUN_FILE).is_file() or not s.resume:
+        if (out / RUN_FILE).is_file() and s.resume:
+            pass
+        elif s.data.sample_list is not None:
+            _frozen_samples(s)  # fails early on a missing sample
+        else:
             select_samples(s.data.root, s.data.categories, s.data.split)  # fails early on no data
 
 

@@ -18,7 +18,8 @@ The authors' way: a regular UV grid clipped by each panel's SDF.
    and back side seams lie at the same ``u``), up to ``max_weld_distance``; each matched pair becomes
    one mesh vertex. Vertices without a partner stay unwelded, so a seam whose two sides have
    different vertex counts keeps small openings rather than collapsed triangles.
-5. Rest positions come from the atlas ``A_Phi(u, side, z)``; a welded vertex takes the mean of its
+5. Rest positions come from the atlas ``A_Phi(u, side, z)`` (plus the body's anchor joint for a
+   model with ``rest_anchor="joint"``, ``dmap.isp.anchor``); a welded vertex takes the mean of its
    panel vertices' positions.
 
 Known limitation: an outside node between two inside regions closer than a grid cell (for example
@@ -191,7 +192,8 @@ def sew_panels(panel_uv: np.ndarray, panel_side: np.ndarray, boundary_label: np.
 @torch.no_grad()
 def rest_garment_from_latent(model: ISPModel, z: torch.Tensor, category: str | int | None = None,
                              grid_resolution: int = 64, max_weld_distance: float | None = None,
-                             seam_labels: Sequence[int] | None = None) -> RestGarmentMesh:
+                             seam_labels: Sequence[int] | None = None,
+                             anchor: np.ndarray | None = None) -> RestGarmentMesh:
     """Rest-state garment mesh ``G_bar`` of a latent code: meshed, sewn, lifted by the atlas.
 
     Args:
@@ -201,6 +203,10 @@ def rest_garment_from_latent(model: ISPModel, z: torch.Tensor, category: str | i
         grid_resolution: grid cells per side ``G`` (cell size ``2 / G`` UV units).
         max_weld_distance: UV distance limit for welding; default two grid cells.
         seam_labels: label ids to sew; default ``model.config.seam_label_ids``.
+        anchor: ``(3,)`` metres added to every rest position. For a model with
+            ``config.rest_anchor == "joint"`` pass the rest body's anchor joint
+            (``dmap.isp.anchor.rest_anchor_point``) to place the garment on that body; ``None``
+            leaves the positions in the model's frame (relative to the anchor for such a model).
 
     Returns:
         The mesh (see :class:`RestGarmentMesh`).
@@ -242,6 +248,8 @@ def rest_garment_from_latent(model: ISPModel, z: torch.Tensor, category: str | i
                      2.0 * (2.0 / g) if max_weld_distance is None else max_weld_distance)
     side_t = torch.as_tensor(panel_side, dtype=torch.float32, device=device)
     pos = model.atlas(uv_t, side_t, z, category).cpu().numpy().astype(np.float64)
+    if anchor is not None:
+        pos = pos + np.asarray(anchor, np.float64).reshape(1, 3)
     nv = int(vop.max()) + 1
     acc = np.zeros((nv, 3))
     cnt = np.zeros(nv)

@@ -68,6 +68,8 @@ class ISPConfig:
         conditioning: ``"per_category"`` or ``"embedding"``.
         category_embedding_dim: size of the category embedding (``"embedding"`` only).
         latent_init_std: standard deviation of the initial latent codes.
+        rest_anchor: ``"none"`` (the atlas gives absolute rest positions) or ``"joint"`` (positions
+            relative to the category's anchor joint of the rest body, ``dmap.isp.anchor``).
     """
 
     latent_dim: int = 32
@@ -81,6 +83,7 @@ class ISPConfig:
     conditioning: str = "per_category"
     category_embedding_dim: int = 8
     latent_init_std: float = 0.01
+    rest_anchor: str = "none"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "label_names", tuple(self.label_names))
@@ -93,6 +96,8 @@ class ISPConfig:
                              f"got {self.categories}")
         if not self.label_names:
             raise ValueError("ISPConfig.label_names must not be empty")
+        if self.rest_anchor not in ("none", "joint"):
+            raise ValueError(f"ISPConfig.rest_anchor must be 'none' or 'joint', got {self.rest_anchor!r}")
         if self.num_garments < 1 or self.latent_dim < 1 or self.depth < 1 or self.width < 1:
             raise ValueError(f"ISPConfig: sizes must be positive: {self}")
 

@@ -238,7 +238,8 @@ def isp_label_names(patterns: Sequence[Any]) -> tuple[str, ...]:
 
 def isp_garments(dataset: Sequence[Any], uv_resolution: int = 64, extra_patterns_per_category: int = 0,
                  seed: int = 0, categories: Sequence[str] | None = None,
-                 label_names: Sequence[str] | None = None, progress: bool = False) -> list[Any]:
+                 label_names: Sequence[str] | None = None, progress: bool = False,
+                 rest_anchor: str = "none") -> list[Any]:
     """ISP training garments from synthetic samples, plus pattern-only garments.
 
     Args:
@@ -250,6 +251,8 @@ def isp_garments(dataset: Sequence[Any], uv_resolution: int = 64, extra_patterns
         label_names: label vocabulary (default: :func:`isp_label_names` of all patterns used). Pass
             the model's ``label_names`` when it is already fixed.
         progress: show a tqdm bar while the rest maps are rasterised.
+        rest_anchor: ``"joint"`` also computes each sample's ``rest_anchor`` (the anchor joint of its
+            rest body, ``dmap.isp.anchor.rest_anchor_point``); ``"none"`` leaves it ``None``.
 
     Returns:
         ``list[ISPGarment]``: the dataset's garments first (in dataset order, each with
@@ -259,19 +262,25 @@ def isp_garments(dataset: Sequence[Any], uv_resolution: int = 64, extra_patterns
     from dmap.isp.sdf import panels_from_pattern
     from dmap.train.isp import ISPGarment
 
+    from dmap.isp.anchor import REST_ANCHORS, rest_anchor_point
+
+    if rest_anchor not in REST_ANCHORS:
+        raise ValueError(f"isp_garments: rest_anchor must be one of {REST_ANCHORS}, got {rest_anchor!r}")
     real = []
     for s in _progress(dataset, len(dataset), "ISP data", progress):
         uv, mask = s.uv_map(uv_resolution, rest=True)
-        real.append((s.category, s.pattern, np.asarray(uv, np.float32), np.asarray(mask, bool)))
+        anchor = rest_anchor_point(s.body_params, s.category) if rest_anchor == "joint" else None
+        real.append((s.category, s.pattern, np.asarray(uv, np.float32), np.asarray(mask, bool), anchor))
     if categories is None:
         categories = [c for c in CATEGORIES if any(r[0] == c for r in real)]
     extra = _extra_patterns(categories, extra_patterns_per_category, seed)
     names = tuple(label_names) if label_names is not None else isp_label_names(
         [r[1] for r in real] + [p for _, p in extra])
     out = []
-    for c, pattern, uv, mask in real:
+    for c, pattern, uv, mask, anchor in real:
         front, back = panels_from_pattern(pattern, names)
-        out.append(ISPGarment(front=front, back=back, category=c, rest_uv_map=uv, rest_mask=mask))
+        out.append(ISPGarment(front=front, back=back, category=c, rest_uv_map=uv, rest_mask=mask,
+                              rest_anchor=anchor))
     for c, pattern in extra:
         front, back = panels_from_pattern(pattern, names)
         out.append(ISPGarment(front=front, back=back, category=c))

@@ -57,6 +57,9 @@ class ISPGarment:
         rest_uv_map: optional ``(2, 3, R, R) float`` rest positions in metres (panel 0 front), the
             UV-map layout of conventions.md; ``None`` trains the pattern net only for this garment.
         rest_mask: ``(2, R, R) bool`` valid cells of ``rest_uv_map``.
+        rest_anchor: ``(3,)`` metres, the anchor joint of the garment's rest body
+            (``dmap.isp.anchor``); required with a rest map when the model's ``rest_anchor`` is
+            ``"joint"`` (the atlas then learns ``rest_uv_map - rest_anchor``).
     """
 
     front: PanelShape
@@ -64,6 +67,7 @@ class ISPGarment:
     category: str = "skirt"
     rest_uv_map: np.ndarray | None = None
     rest_mask: np.ndarray | None = None
+    rest_anchor: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,12 @@ class ISPTrainConfig:
         lr_net, lr_latent: Adam learning rates.
         lr_decay_final: learning rate factor reached at the last step (cosine schedule).
         seed: RNG seed.
+        init_from: an ISP model file (``save_isp`` format) whose tensors initialise a *new* run
+            wherever name and shape match (networks, and the latent table when the garment list
+            has the same length); the position normalisation and categories are recomputed from
+            the data; the two networks must match in every tensor. Ignored when the run resumes
+            from its own checkpoint. Fine-tunes a trained ISP into another configuration (e.g.
+            ``rest_anchor``) without starting from noise.
         log_every, checkpoint_every: in steps.
         progress: show a tqdm bar.
     """
@@ -114,6 +124,7 @@ class ISPTrainConfig:
     lr_latent: float = 2e-3
     lr_decay_final: float = 0.1
     seed: int = 0
+    init_from: str | None = None
     log_every: int = 50
     checkpoint_every: int = 1000
     progress: bool = True
@@ -287,6 +298,42 @@ def jittered_atlas_targets(rows: torch.Tensor, map_index: torch.Tensor, maps: to
     return torch.where(keep, q, uv), torch.where(keep, target, xyz)
 
 
+def _anchored(dataset: Sequence[ISPGarment], rest_anchor: str) -> list[ISPGarment]:
+    """The garments with rest maps relative to their anchor joint (``rest_anchor="joint"``)."""
+    if rest_anchor == "none":
+        return list(dataset)
+    out = []
+    for gi, g in enumerate(dataset):
+        if g.rest_uv_map is not None:
+            if g.rest_anchor is None:
+                raise InputError(f"train_isp: garment {gi} has a rest map but no rest_anchor, which "
+                                 "rest_anchor='joint' needs (dmap.train.data.isp_garments computes it)")
+            a = np.asarray(g.rest_anchor, np.float64).reshape(1, 3, 1, 1)
+            g = dataclasses.replace(g, rest_uv_map=np.asarray(g.rest_uv_map, np.float64) - a)
+        out.append(g)
+    return out
+
+
+_RECOMPUTED = ("position_mean", "position_scale", "garment_category")
+
+
+def _init_from(model: ISPModel, path: str) -> None:
+    """Copies the tensors of a stored ISP into ``model`` where name and shape match."""
+    source = load_isp(path).state_dict()
+    target = model.state_dict()
+    for k, v in target.items():
+        if k.startswith(("pattern_net.", "atlas_net.")) and (
+                k not in source or tuple(source[k].shape) != tuple(v.shape)):
+            got = tuple(source[k].shape) if k in source else "none"
+            raise ConfigError(f"train_isp: init_from {path} does not fit this model: network tensor {k} "
+                              f"is {got}, the model needs {tuple(v.shape)} (same width, depth, frequencies "
+                              "and latent size required)")
+    copied = {k: v for k, v in source.items()
+              if k in target and k not in _RECOMPUTED and tuple(v.shape) == tuple(target[k].shape)}
+    target.update(copied)
+    model.load_state_dict(target)
+
+
 def _checkpoint_paths(out_dir: Path) -> dict[str, Path]:
     return {"model": out_dir / "checkpoint.safetensors",
             "optimizer": out_dir / "checkpoint_optimizer.pt",
@@ -322,6 +369,7 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     mcfg = _model_config(dataset, config.model)
+    dataset = _anchored(dataset, mcfg.rest_anchor)
     model = ISPModel(mcfg)
     mean, scale = garment_positions_stats(dataset, mcfg.categories)
     with torch.no_grad():
@@ -346,6 +394,8 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
         opt.load_state_dict(torch.load(ckpt["optimizer"], weights_only=True))
         start = int(json.loads(ckpt["state"].read_text())["step"])
         truncate_log(out / "losses.jsonl", start)
+    elif config.init_from:
+        _init_from(model, config.init_from)
 
     pool_uv, pool_sdf, pool_lab = _build_pool(dataset, config, mcfg.num_labels)
     atlas_rows, atlas_counts = _build_atlas_targets(dataset, mean, scale, mcfg.categories)

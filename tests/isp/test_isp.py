@@ -325,3 +325,60 @@ def test_atlas_jitter_out_of_range_is_refused(dataset, tmp_path):
 
     with pytest.raises(ConfigError, match="atlas_jitter"):
         train_isp(dataset, ISPTrainConfig(steps=1, atlas_jitter=2.0, progress=False), tmp_path)
+
+
+# ------------------------------------------------------------------ rest anchor and init_from
+def test_rest_garment_anchor_shifts_exactly(trained):
+    model, _, _ = trained
+    z = model.latents.weight[0].detach()
+    a = np.array([0.1, -0.25, 0.03])
+    plain = rest_garment_from_latent(model, z, grid_resolution=32)
+    placed = rest_garment_from_latent(model, z, grid_resolution=32, anchor=a)
+    np.testing.assert_allclose(placed.vertices - plain.vertices, np.broadcast_to(a, plain.vertices.shape), atol=1e-6)
+
+
+def _anchored_config(**kw) -> ISPTrainConfig:
+    return ISPTrainConfig(model=ISPConfig(latent_dim=8, width=32, depth=2, num_frequencies=4, label_names=LABELS,
+                                          rest_anchor="joint"),
+                          garments_per_step=4, points_per_garment=64, atlas_points_per_garment=32,
+                          pool_size=256, progress=False, **kw)
+
+
+def test_joint_anchor_needs_the_anchors(dataset, tmp_path):
+    from dmap.errors import InputError
+
+    with pytest.raises(InputError, match="rest_anchor"):
+        train_isp(dataset, _anchored_config(steps=1), tmp_path)
+
+
+def test_joint_anchor_learns_positions_relative_to_the_body(dataset, tmp_path):
+    import dataclasses
+
+    from dmap.train.isp import garment_positions_stats
+
+    # the same garments on bodies of different heights: absolute rest positions differ by the
+    # anchors, relative ones do not
+    anchors = [np.array([0.0, dy, 0.02 * i]) for i, dy in enumerate((0.9, 1.05, 0.95, 1.2))]
+    lifted = [dataclasses.replace(g, rest_uv_map=g.rest_uv_map + a.reshape(1, 3, 1, 1), rest_anchor=a)
+              for g, a in zip(dataset, anchors)]
+    model = train_isp(lifted, _anchored_config(steps=1), tmp_path)
+    mean, scale = garment_positions_stats(dataset, ("skirt",))
+    np.testing.assert_allclose(model.position_mean.numpy(), mean, atol=1e-5)
+    np.testing.assert_allclose(model.position_scale.numpy(), scale, rtol=1e-5)
+    absolute, _ = garment_positions_stats(lifted, ("skirt",))
+    assert abs(absolute[0, 1] - mean[0, 1]) > 0.9                 # the anchors were really removed
+
+
+def test_init_from_copies_the_networks(trained, dataset, tmp_path):
+    from dmap.errors import ConfigError
+
+    model, _, _ = trained
+    src, _ = save_isp(model, tmp_path / "src.safetensors")
+    cfg = ISPTrainConfig(model=model.config, steps=0, init_from=str(src), progress=False)
+    new = train_isp(dataset, cfg, tmp_path / "run")
+    for name, t in model.state_dict().items():
+        assert torch.equal(new.state_dict()[name], t), name
+    small = ISPTrainConfig(model=ISPConfig(latent_dim=8, width=16, depth=3, num_frequencies=4, label_names=LABELS),
+                           steps=0, init_from=str(src), progress=False)
+    with pytest.raises(ConfigError, match="does not fit this model"):
+        train_isp(dataset, small, tmp_path / "run2")

@@ -131,6 +131,35 @@ def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
     _one_line(exc)
 
 
+def test_anchored_isp_places_the_rest_garment_on_the_body(tmp_path_factory):
+    """An ISP with rest_anchor=joint puts G_rest at the body's anchor joint and needs the body."""
+    import dataclasses
+
+    from dmap.evaluate import observe_with_oracles
+    from dmap.isp.anchor import rest_anchor_point
+    from dmap_plugins.disp import DISPPrior
+
+    b = build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-anchor", tmp_path_factory.mktemp("disp_a"),
+                          R, isp_steps=40, rest_anchor="joint")
+    prior = DISPPrior(_fast_config(b))
+    s = _samples()[2]                                          # a shirt
+    obs = observe_with_oracles([s], R, True)[0]
+    with pytest.raises(InputError) as err:
+        prior.fit_rest(obs.partial_uv, s.category)             # no body
+    assert "rest_anchor=joint" in _one_line(err) and "shape" in _one_line(err)
+    placed = prior.fit_rest(obs.partial_uv, s.category, body=obs.body).mesh
+    # a taller body: the same garment, moved by the difference of the anchors
+    params = dict(obs.body.params)
+    shape = np.asarray(params["shape"], np.float64).copy()
+    shape[4] = min(1.0, shape[4] + 0.3)                         # BodyShape.height
+    taller = dataclasses.replace(obs.body, params=dict(params, shape=shape))
+    moved = prior.fit_rest(obs.partial_uv, s.category, body=taller).mesh
+    shift = rest_anchor_point(taller.params, s.category) - rest_anchor_point(params, s.category)
+    assert shift[1] > 0.02
+    np.testing.assert_allclose(moved.vertices - placed.vertices, np.broadcast_to(shift, placed.vertices.shape),
+                               atol=1e-4)
+
+
 # ------------------------------------------------------------------------- posed mesh from map
 @pytest.mark.parametrize("category", CATEGORIES)
 def test_posed_mesh_reproduces_a_rasterised_mesh(category):

@@ -67,6 +67,8 @@ def test_isp_run_folder(runs):
     assert len(run["data"]["sha256"]) == 64
     metrics = json.loads((isp / "metrics.json").read_text())
     assert set(metrics["iou"]) == {"skirt", "trousers", "shirt", "open_shirt"}  # skirt: pattern-only
+    # new runs learn rest positions relative to the body's anchor joint
+    assert json.loads((isp / "checkpoint.json").read_text())["config"]["rest_anchor"] == "joint"
     # rest-mesh roughness of the garments with a rest map (a 2-step model may mesh none)
     assert set(metrics["rest_dihedral_deg"]) <= {"trousers", "shirt", "open_shirt"}
     assert all(0.0 <= d <= 180.0 for d in metrics["rest_dihedral_deg"].values())
@@ -172,6 +174,8 @@ def test_bundle_with_isp_only(runs, tmp_path, capsys):
     (["task=bundle"], "bundle.isp_run"),
     (["task=prior", f"data.root={FIXTURE}", "prior.frame=camera"], "prior.frame must be world or body"),
     (["task=isp", f"data.root={FIXTURE}", "isp.atlas_jitter=1.5"], "isp.atlas_jitter must be in [0, 1]"),
+    (["task=isp", f"data.root={FIXTURE}", "isp.rest_anchor=pelvis"], "rest_anchor must be 'none' or 'joint'"),
+    (["task=isp", f"data.root={FIXTURE}", "isp.init_from=/nonexistent/isp.safetensors"], "isp.init_from"),
 ])
 def test_bad_override_one_line_writes_nothing(argv, needle, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
@@ -227,3 +231,17 @@ def test_data_adapters_on_the_fixture():
     assert len(garments) == 4 + 8
     assert garments[0].rest_uv_map.shape == (2, 3, 16, 16) and garments[-1].rest_uv_map is None
     assert np.asarray(garments[0].rest_mask).any()
+
+
+def test_sample_list_trains_on_the_samples_of_another_run(runs, tmp_path, capsys):
+    isp, _ = runs
+    frozen = json.loads((isp / "run.json").read_text())["samples"]["items"]
+    out = tmp_path / "again"
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={out}", "steps=1", "data.split=all",
+                       f"data.sample_list={isp / 'run.json'}", *TINY_ISP], capsys)
+    assert code == 0, err
+    assert json.loads((out / "run.json").read_text())["samples"]["items"] == frozen   # not split=all
+    code, err = train(["task=isp", f"data.root={tmp_path}", f"out_dir={tmp_path / 'x'}", "steps=1",
+                       f"data.sample_list={isp / 'run.json'}", *TINY_ISP], capsys)
+    assert code == 1 and "are not in data.root" in err.strip().splitlines()[-1]
+    assert not (tmp_path / "x").exists()
