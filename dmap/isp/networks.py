@@ -11,6 +11,8 @@ ISP is an auto-decoder: every training garment owns a latent code ``z`` and two 
   point at ``u`` on panel ``side`` (+1 front, -1 back). It predicts *normalised* positions; metres are
   ``X = position_mean[c] + position_scale[c] * atlas_net(...)`` with per-category statistics stored in
   the model (and its safetensors file). The same normalisation is used for the DISP UV maps.
+  With ``ISPConfig.rest_anchor == "joint"`` the positions are relative to an anchor joint of the
+  garment's rest body (``dmap.isp.anchor``): add the body's joint to place the garment.
 
 UV inputs go through axis-aligned Fourier features ``(u, v, sin(2^k pi u), cos(2^k pi u), ...)`` so the
 SDF can keep sharp panel corners.
