@@ -99,6 +99,7 @@ class ISPSettings:
     iou_garments_per_category: int = 32
     rest_anchor: str = "joint"
     init_from: Optional[str] = None
+    atlas_only: bool = False
 
 
 @dataclass
@@ -287,7 +288,7 @@ def isp_train_config(s: TrainSettings, label_names: Sequence[str] | None = None)
             points_per_garment=i.points_per_garment, atlas_points_per_garment=i.atlas_points_per_garment,
             atlas_jitter=i.atlas_jitter, pool_size=i.pool_size, weight_sdf=i.weight_sdf, weight_label=i.weight_label,
             weight_atlas=i.weight_atlas, lambda_latent=i.lambda_latent, lr_net=i.lr_net,
-            lr_latent=i.lr_latent, lr_decay_final=i.lr_decay_final, seed=s.seed, init_from=i.init_from,
+            lr_latent=i.lr_latent, lr_decay_final=i.lr_decay_final, seed=s.seed, init_from=i.init_from, atlas_only=i.atlas_only,
             log_every=i.log_every, checkpoint_every=i.checkpoint_every, progress=s.progress)
     except ConfigError:
         raise

@@ -101,6 +101,11 @@ class ISPTrainConfig:
             the data; the two networks must match in every tensor. Ignored when the run resumes
             from its own checkpoint. Fine-tunes a trained ISP into another configuration (e.g.
             ``rest_anchor``) without starting from noise.
+        atlas_only: train the atlas net alone; the pattern net, the category embedding and the
+            latent table stay as they are (from ``init_from`` or the resumed checkpoint), so the
+            latent fit, the panel masks and the meshes of the model do not change, only the rest
+            positions. For re-training the atlas with another target convention (``rest_anchor``)
+            or target sampling (``atlas_jitter``).
         log_every, checkpoint_every: in steps.
         progress: show a tqdm bar.
     """
@@ -125,6 +130,7 @@ class ISPTrainConfig:
     lr_decay_final: float = 0.1
     seed: int = 0
     init_from: str | None = None
+    atlas_only: bool = False
     log_every: int = 50
     checkpoint_every: int = 1000
     progress: bool = True
@@ -378,6 +384,9 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
         model.garment_category.copy_(torch.as_tensor(
             [mcfg.categories.index(g.category) for g in dataset]))
 
+    if config.atlas_only:
+        for n, p in model.named_parameters():
+            p.requires_grad_(n.startswith("atlas_net."))
     net_params = [p for n, p in model.named_parameters() if not n.startswith("latents.")]
     opt = torch.optim.Adam([{"params": net_params, "lr": config.lr_net},
                             {"params": model.latents.parameters(), "lr": config.lr_latent}])
@@ -426,14 +435,17 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
             zg = model.latents(gids)                                    # (b, D)
             z = zg.repeat_interleave(config.points_per_garment, dim=0)
             cat = model.garment_category[gids].repeat_interleave(config.points_per_garment)
-            sdf, logits = model.pattern(uv, z, cat)
-            loss_sdf = (sdf.clamp(-delta, delta) - gt_sdf.clamp(-delta, delta)).abs().mean()
-            near = gt_sdf.abs() < config.label_band                     # (n, 2)
-            if bool(near.any()):
-                loss_label = F.cross_entropy(logits[near], gt_lab[near])
+            if config.atlas_only:  # the pattern net is fixed: no SDF or label loss to compute
+                loss_sdf = loss_label = zg.new_zeros(())
             else:
-                loss_label = sdf.new_zeros(())
-            loss_atlas = sdf.new_zeros(())
+                sdf, logits = model.pattern(uv, z, cat)
+                loss_sdf = (sdf.clamp(-delta, delta) - gt_sdf.clamp(-delta, delta)).abs().mean()
+                near = gt_sdf.abs() < config.label_band                 # (n, 2)
+                if bool(near.any()):
+                    loss_label = F.cross_entropy(logits[near], gt_lab[near])
+                else:
+                    loss_label = zg.new_zeros(())
+            loss_atlas = zg.new_zeros(())
             if has_atlas and config.weight_atlas > 0:
                 # the atlas batch is drawn from the garments that have rest positions, apart from
                 # the pattern batch: pattern-only garments would otherwise crowd it out
@@ -454,8 +466,9 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
             loss = (config.weight_sdf * loss_sdf + config.weight_label * loss_label
                     + config.weight_atlas * loss_atlas + config.lambda_latent * loss_latent)
             opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            if loss.requires_grad:
+                loss.backward()
+                opt.step()
             done = step + 1
             if done % config.log_every == 0 or done == config.steps:
                 rec = {"step": done, "loss": loss.item(), "sdf": loss_sdf.item(),

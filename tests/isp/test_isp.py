@@ -382,3 +382,18 @@ def test_init_from_copies_the_networks(trained, dataset, tmp_path):
                            steps=0, init_from=str(src), progress=False)
     with pytest.raises(ConfigError, match="does not fit this model"):
         train_isp(dataset, small, tmp_path / "run2")
+
+
+def test_atlas_only_keeps_the_pattern_net_and_latents(trained, dataset, tmp_path):
+    model, _, _ = trained
+    src, _ = save_isp(model, tmp_path / "src.safetensors")
+    cfg = ISPTrainConfig(model=model.config, steps=20, garments_per_step=4, points_per_garment=64,
+                         atlas_points_per_garment=64, pool_size=256, init_from=str(src), atlas_only=True,
+                         lr_net=1e-2, progress=False)
+    new = train_isp(dataset, cfg, tmp_path / "run")
+    before, after = model.state_dict(), new.state_dict()
+    for name in before:
+        if name.startswith("atlas_net."):
+            continue
+        assert torch.equal(before[name], after[name]), name
+    assert any(not torch.equal(before[n], after[n]) for n in before if n.startswith("atlas_net."))
