@@ -2,7 +2,7 @@
 
 Run::
 
-    python examples/disp_error_budget.py --weights plugins/assets/weights/disp-v2 \\
+    python examples/disp_error_budget.py --weights plugins/assets/weights/disp-v3 \\
         [--data data/synth] [--split val] [--per-category 1] [--front-only] [--json out.json]
 
 For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in the pipeline):
@@ -38,7 +38,7 @@ TIMESTEPS = (50, 200, 500, 800)
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--weights", default=str(REPO / "plugins" / "assets" / "weights" / "disp-v2"))
+    p.add_argument("--weights", default=str(REPO / "plugins" / "assets" / "weights" / "disp-v3"))
     p.add_argument("--data", default=str(REPO / "data" / "synth"))
     p.add_argument("--split", default="val", choices=["train", "val", "test", "all"])
     p.add_argument("--per-category", type=int, default=1)
