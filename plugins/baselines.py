@@ -76,7 +76,8 @@ class NearestFillPrior:
 
     def fit(self, partial, category, body):
         from dmap.geometry.garment import posed_mesh_from_uv_map
-        from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
+        from dmap.types import PosedGarment, PriorResult
+        from dmap_plugins.oracle import true_rest_garment
 
         if self.isp is not None:
             rest_garment = self.isp.fit_rest(partial, category, body=body)
@@ -86,11 +87,8 @@ class NearestFillPrior:
             if truth is None:
                 raise InputError("garment_prior=nearest_fill uses the ground-truth pattern; it needs a synthetic "
                                  "sample (or set garment_prior.rest_from=isp)")
-            _, panel_mask = truth.uv_map(partial.resolution)
-            g = truth.garment
-            rest = GarmentMeshData(g.category, truth.rest_vertices.copy(), g.panel_uv,
-                                   g.panel_side.astype(np.int64), g.faces, g.vertex_of_panel)
-            rest_garment = RestGarment(np.zeros(1, np.float32), panel_mask, rest)
+            rest_garment = true_rest_garment(truth, partial.resolution)
+            panel_mask, rest = rest_garment.panel_mask, rest_garment.mesh
         filled = nearest_fill(np.asarray(partial.positions), np.asarray(partial.mask), panel_mask)
         posed = posed_mesh_from_uv_map(rest, filled, panel_mask)
         return PriorResult(rest_garment, PosedGarment(posed, filled, panel_mask))

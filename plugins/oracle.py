@@ -53,6 +53,26 @@ def _truth(obj, stage: str):
     return truth
 
 
+def true_rest_garment(truth, resolution: int):
+    """The sample's own rest garment as a ``RestGarment`` (test doubles and baselines only).
+
+    Args:
+        truth: a ``SyntheticSample``.
+        resolution: ``R`` of the panel mask.
+
+    Returns:
+        ``RestGarment(z = zeros(1), M = the true panel mask (2, R, R), G_rest = the simulated rest
+        garment)``; no latent code exists for it.
+    """
+    from dmap.types import GarmentMeshData, RestGarment
+
+    g = truth.garment
+    _, mask = truth.uv_map(resolution, rest=True)
+    mesh = GarmentMeshData(g.category, np.asarray(truth.rest_vertices, np.float32).copy(), g.panel_uv,
+                           np.asarray(g.panel_side).astype(np.int64), g.faces, g.vertex_of_panel)
+    return RestGarment(np.zeros(1, np.float32), np.asarray(mask, bool).copy(), mesh)
+
+
 class _OracleBase:
     """Reads the ground truth of the current input (the pipeline calls ``begin`` per input)."""
 
@@ -172,17 +192,14 @@ class OracleGarmentPrior(_OracleBase):
         self.resolution = int(cfg.uv_resolution)
 
     def fit(self, partial, category, body):
-        from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
+        from dmap.types import GarmentMeshData, PosedGarment, PriorResult
 
         t = self.truth
         g = t.garment
-        rest_mesh = GarmentMeshData(g.category, t.rest_vertices.copy(), g.panel_uv, g.panel_side.astype(np.int64),
-                                    g.faces, g.vertex_of_panel)
         posed_mesh = GarmentMeshData(g.category, t.garment_vertices.copy(), g.panel_uv,
                                      g.panel_side.astype(np.int64), g.faces, g.vertex_of_panel)
         uv_map, uv_mask = t.uv_map(self.resolution)
-        rest = RestGarment(np.zeros(1, np.float32), uv_mask.copy(), rest_mesh)
-        return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
+        return PriorResult(true_rest_garment(t, self.resolution), PosedGarment(posed_mesh, uv_map, uv_mask))
 
 
 @hookimpl

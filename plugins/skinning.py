@@ -92,7 +92,7 @@ class IspSkinningPrior:
         from dmap.geometry.skinning import body_skinning, skin_garment
         from dmap.synth.body import PART_NAMES, BodyModel
         from dmap.geometry.frames import body_frame
-        from dmap.types import GarmentMeshData, PosedGarment, PriorResult, RestGarment
+        from dmap.types import GarmentMeshData, PosedGarment, PriorResult
 
         params = body.params
         if "shape" not in params or "pose" not in params:
@@ -107,13 +107,9 @@ class IspSkinningPrior:
         if self.isp is not None:
             rest = self.isp.fit_rest(partial, category, body=body)
         else:
-            truth = self._truth()
-            g = truth.garment
-            side = np.asarray(g.panel_side).astype(np.int64)
-            _, panel_mask = truth.uv_map(partial.resolution, rest=True)
-            rest = RestGarment(np.zeros(1, np.float32), panel_mask,
-                               GarmentMeshData(g.category, np.asarray(truth.rest_vertices, np.float32).copy(),
-                                               g.panel_uv, side, g.faces, g.vertex_of_panel))
+            from dmap_plugins.oracle import true_rest_garment
+
+            rest = true_rest_garment(self._truth(), partial.resolution)
         m = rest.mesh
         welded_faces = np.asarray(m.vertex_of_panel)[np.asarray(m.faces)]
         posed = skin_garment(np.asarray(m.vertices, np.float32), welded_faces, skinning, k=self.k,

@@ -662,14 +662,20 @@ def run_prior(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
 
 
 def _run_metrics(run: Path, step: int, log_name: str) -> dict:
-    """Metrics of a run folder at checkpoint ``step`` (``metrics.json`` when it is that recent)."""
+    """Metrics of a run folder at checkpoint ``step`` (``metrics.json`` when it is that recent).
+
+    ``loss_mean_last_10_logs`` (the mean ``loss`` of the last 10 log lines up to ``step``) is added
+    either way: one log line of a diffusion loss is too noisy to compare runs by.
+    """
+    logs = _read_jsonl(run / log_name, step)
+    losses = [float(r["loss"]) for r in logs[-10:] if isinstance(r.get("loss"), (int, float))]
+    mean_loss = sum(losses) / len(losses) if losses else None
     path = run / METRICS_FILE
     if path.is_file():
         m = json.loads(path.read_text())
         if m.get("step") == step:
-            return m
-    logs = _read_jsonl(run / log_name, step)
-    return {"step": step, "final": logs[-1] if logs else None}
+            return dict(m, loss_mean_last_10_logs=mean_loss)
+    return {"step": step, "final": logs[-1] if logs else None, "loss_mean_last_10_logs": mean_loss}
 
 
 def run_bundle(s: TrainSettings, out: Path) -> Path:

@@ -139,6 +139,8 @@ def test_bundle_verifies_and_loads(runs, tmp_path, capsys):
     assert set(m["files"]) == {"isp.safetensors", "isp.json", "prior/model.safetensors", "prior/config.json"}
     assert {"root", "synth_config", "samples_per_category", "sha256", "split"} <= set(m["data"])
     assert m["metrics"]["isp"]["step"] == 2 and m["metrics"]["prior"]["step"] == 2
+    prior_losses = [json.loads(line)["loss"] for line in (runs[1] / "loss.jsonl").read_text().splitlines()]
+    assert m["metrics"]["prior"]["loss_mean_last_10_logs"] == pytest.approx(sum(prior_losses[-10:]) / len(prior_losses[-10:]))
     assert m["configs"]["isp"]["model"]["conditioning"] == "embedding"
     assert m["prior"]["uv_resolution"] == 16 and m["prior"]["weights_source"] == "ema"
     assert m["prior"]["dtype"] == "float16"
