@@ -266,6 +266,10 @@ def _task_steps(s: TrainSettings) -> int:
     return int(s.isp.steps if s.task == Task.isp else s.prior.steps)
 
 
+def _field_names(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
 def isp_train_config(s: TrainSettings, label_names: Sequence[str] | None = None) -> Any:
     """``ISPTrainConfig`` of the settings (one embedding-conditioned model over all categories)."""
     from dmap.isp.networks import ISPConfig
@@ -273,23 +277,19 @@ def isp_train_config(s: TrainSettings, label_names: Sequence[str] | None = None)
     from dmap.train.isp import ISPTrainConfig
 
     i = s.isp
+    # every isp.* setting named like a field of ISPConfig / ISPTrainConfig is passed on by name
+    mine = {f.name: getattr(i, f.name) for f in dataclasses.fields(i)}
     try:
-        model = ISPConfig(latent_dim=i.latent_dim, width=i.width, depth=i.depth,
-                          num_frequencies=i.num_frequencies,
+        model = ISPConfig(**{k: v for k, v in mine.items() if k in _field_names(ISPConfig)},
                           label_names=tuple(label_names or LABEL_VOCABULARY),
-                          categories=tuple(CATEGORIES), conditioning="embedding",
-                          category_embedding_dim=i.category_embedding_dim, rest_anchor=i.rest_anchor)
+                          categories=tuple(CATEGORIES), conditioning="embedding")
         for name in ("garments_per_step", "points_per_garment", "atlas_points_per_garment", "pool_size"):
             _check(getattr(i, name) >= 1, f"isp.{name} must be >= 1, got {getattr(i, name)}")
         _check(0.0 <= i.atlas_jitter <= 1.0,
                f"isp.atlas_jitter must be in [0, 1] (cell sizes), got {i.atlas_jitter}")
-        return ISPTrainConfig(
-            model=model, steps=_task_steps(s), garments_per_step=i.garments_per_step,
-            points_per_garment=i.points_per_garment, atlas_points_per_garment=i.atlas_points_per_garment,
-            atlas_jitter=i.atlas_jitter, pool_size=i.pool_size, weight_sdf=i.weight_sdf, weight_label=i.weight_label,
-            weight_atlas=i.weight_atlas, lambda_latent=i.lambda_latent, lr_net=i.lr_net,
-            lr_latent=i.lr_latent, lr_decay_final=i.lr_decay_final, seed=s.seed, init_from=i.init_from, atlas_only=i.atlas_only,
-            log_every=i.log_every, checkpoint_every=i.checkpoint_every, progress=s.progress)
+        fixed = {"model", "steps", "seed", "progress"}
+        return ISPTrainConfig(model=model, steps=_task_steps(s), seed=s.seed, progress=s.progress,
+                              **{k: v for k, v in mine.items() if k in _field_names(ISPTrainConfig) - fixed})
     except ConfigError:
         raise
     except (ValueError, TypeError) as exc:
