@@ -202,62 +202,63 @@ def _build_pool(dataset: Sequence[ISPGarment], cfg: ISPTrainConfig, num_labels: 
             torch.as_tensor(np.stack(labs), dtype=torch.int64))
 
 
-def _build_atlas_targets(dataset: Sequence[ISPGarment], mean: np.ndarray, scale: np.ndarray,
-                         categories: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Atlas targets padded per garment: ``(G, M, 6)`` = (u, v, side, x, y, z normalised), counts."""
-    rows, counts = [], []
-    for gi, g in enumerate(dataset):
-        if g.rest_uv_map is None:
-            rows.append(np.zeros((0, 6)))
-            counts.append(0)
-            continue
-        uvmap = np.asarray(g.rest_uv_map, dtype=np.float64)
-        mask = np.asarray(g.rest_mask, dtype=bool)
-        r = uvmap.shape[-1]
-        if uvmap.shape != (2, 3, r, r) or mask.shape != (2, r, r):
-            raise InputError(f"train_isp: garment {gi}: rest_uv_map must be (2, 3, R, R) and "
-                             f"rest_mask (2, R, R), got {uvmap.shape} and {mask.shape}")
-        c = categories.index(g.category)
-        centres = cell_centres(r)
-        per_side = []
-        for p, side in ((0, 1.0), (1, -1.0)):
-            m = mask[p]
-            xyz = (uvmap[p].transpose(1, 2, 0)[m] - mean[c]) / scale[c]
-            uv = centres[m]
-            per_side.append(np.concatenate([uv, np.full((len(uv), 1), side), xyz], 1))
-        a = np.concatenate(per_side)
-        rows.append(a)
-        counts.append(len(a))
-    m = max(1, max(counts))
-    out = np.zeros((len(dataset), m, 6))
-    for gi, a in enumerate(rows):
-        out[gi, :len(a)] = a
-    return torch.as_tensor(out, dtype=torch.float32), torch.as_tensor(counts)
-
-
 def _build_atlas_maps(dataset: Sequence[ISPGarment], mean: np.ndarray, scale: np.ndarray,
                       categories: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Normalised rest maps of the garments that have one.
+    """Normalised rest maps of the garments that have one (all of one resolution ``R``).
 
     Returns:
         ``(maps (A, 2, 3, R, R) float32, valid (A, 2, R, R) bool, row (G,) int64)``: ``row[g]`` is
         garment ``g``'s index in ``maps`` (-1 for pattern-only garments).
     """
     maps, valid, row = [], [], []
-    for g in dataset:
+    for gi, g in enumerate(dataset):
         if g.rest_uv_map is None:
             row.append(-1)
             continue
+        uvmap = np.asarray(g.rest_uv_map, dtype=np.float64)
+        mask = np.asarray(g.rest_mask, dtype=bool)
+        r = uvmap.shape[-1] if not maps else maps[0].shape[-1]
+        if uvmap.shape != (2, 3, r, r) or mask.shape != (2, r, r):
+            raise InputError(f"train_isp: garment {gi}: rest_uv_map must be (2, 3, R, R) and "
+                             f"rest_mask (2, R, R) with one R for all garments, got {uvmap.shape} "
+                             f"and {mask.shape}")
         c = categories.index(g.category)
-        m = np.asarray(g.rest_uv_map, dtype=np.float64)
-        maps.append((m - mean[c][None, :, None, None]) / scale[c])
-        valid.append(np.asarray(g.rest_mask, dtype=bool))
+        maps.append((uvmap - mean[c][None, :, None, None]) / scale[c])
+        valid.append(mask)
         row.append(len(maps) - 1)
     if not maps:
         return torch.zeros((0, 2, 3, 1, 1)), torch.zeros((0, 2, 1, 1), dtype=torch.bool), \
             torch.as_tensor(row, dtype=torch.int64)
     return (torch.as_tensor(np.stack(maps), dtype=torch.float32),
             torch.as_tensor(np.stack(valid)), torch.as_tensor(row, dtype=torch.int64))
+
+
+def _build_atlas_targets(maps: torch.Tensor, valid: torch.Tensor, row: torch.Tensor
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The valid cell centres of :func:`_build_atlas_maps`' maps, padded per garment.
+
+    Returns:
+        ``(rows (G, M, 6), counts (G,))``: rows ``(u, v, side, x, y, z normalised)``, front panel
+        cells first, row-major; pattern-only garments have none.
+    """
+    r = maps.shape[-1]
+    centres = torch.as_tensor(cell_centres(r), dtype=torch.float32)
+    per_garment = []
+    for a in row.tolist():
+        if a < 0:
+            per_garment.append(torch.zeros((0, 6)))
+            continue
+        sides = []
+        for p, side in ((0, 1.0), (1, -1.0)):
+            m = valid[a, p]
+            xyz = maps[a, p].permute(1, 2, 0)[m]
+            sides.append(torch.cat([centres[m], torch.full((len(xyz), 1), side), xyz], 1))
+        per_garment.append(torch.cat(sides))
+    counts = torch.as_tensor([len(x) for x in per_garment])
+    out = torch.zeros((len(per_garment), max(1, int(counts.max()) if len(counts) else 1), 6))
+    for gi, x in enumerate(per_garment):
+        out[gi, :len(x)] = x
+    return out, counts
 
 
 def jittered_atlas_targets(rows: torch.Tensor, map_index: torch.Tensor, maps: torch.Tensor,
@@ -407,8 +408,8 @@ def train_isp(dataset: Sequence[ISPGarment], config: ISPTrainConfig, out_dir: st
         _init_from(model, config.init_from)
 
     pool_uv, pool_sdf, pool_lab = _build_pool(dataset, config, mcfg.num_labels)
-    atlas_rows, atlas_counts = _build_atlas_targets(dataset, mean, scale, mcfg.categories)
     atlas_maps, atlas_valid, atlas_map_row = _build_atlas_maps(dataset, mean, scale, mcfg.categories)
+    atlas_rows, atlas_counts = _build_atlas_targets(atlas_maps, atlas_valid, atlas_map_row)
     has_atlas = bool((atlas_counts > 0).any())
     atlas_ids = torch.nonzero(atlas_counts > 0).flatten()
     n_garments = len(dataset)
