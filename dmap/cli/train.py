@@ -826,11 +826,10 @@ def _preflight(argv: Sequence[str]) -> None:
         from dmap.train.data import select_samples
 
         out = _default_out_dir(s)
-        if (out / RUN_FILE).is_file() and s.resume:
-            pass
-        elif s.data.sample_list is not None:
+        fresh = not (out / RUN_FILE).is_file() or not s.resume
+        if fresh and s.data.sample_list is not None:
             _frozen_samples(s)  # fails early on a missing sample
-        else:
+        elif fresh:
             select_samples(s.data.root, s.data.categories, s.data.split)  # fails early on no data
 
 
