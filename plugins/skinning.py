@@ -33,12 +33,6 @@ from dmap_plugins.assets import DEFAULT_WEIGHTS
 
 REST_SOURCES = ("oracle", "isp")
 
-# body parts that never lend skinning weights, and those that do not for lower-body garments
-_NEVER = ("head", "hand_left", "hand_right")
-_ARMS = ("upper_arm_left", "upper_arm_right", "lower_arm_left", "lower_arm_right")
-_LOWER_BODY = ("skirt", "trousers")
-
-
 @dataclass
 class IspSkinningConfig:
     """Rest garment deformed by the estimated body's linear-blend skinning (the ISP baseline).
@@ -89,21 +83,13 @@ class IspSkinningPrior:
         return truth
 
     def fit(self, partial, category, body):
-        from dmap.geometry.skinning import body_skinning, skin_garment
-        from dmap.synth.body import PART_NAMES, BodyModel
-        from dmap.geometry.frames import body_frame
+        from dmap.geometry.skinning import skin_rest_garment
         from dmap.types import GarmentMeshData, PosedGarment, PriorResult
 
-        params = body.params
+        params = getattr(body, "params", None) or {}
         if "shape" not in params or "pose" not in params:
             raise InputError(f"garment_prior=isp_skinning needs a body estimate with 'shape' and 'pose' "
                              f"parameters (anny), got {sorted(params)}")
-        resolution = str(np.asarray(params.get("resolution", "full")))
-        skinning = body_skinning(BodyModel(resolution), np.asarray(params["shape"], np.float64),
-                                 np.asarray(params["pose"], np.float32))
-        excluded = _NEVER + (_ARMS if category in _LOWER_BODY else ())
-        body_mask = ~np.isin(skinning.part_ids, [PART_NAMES.index(p) + 1 for p in excluded])
-
         if self.isp is not None:
             rest = self.isp.fit_rest(partial, category, body=body)
         else:
@@ -111,10 +97,7 @@ class IspSkinningPrior:
 
             rest = true_rest_garment(self._truth(), partial.resolution)
         m = rest.mesh
-        welded_faces = np.asarray(m.vertex_of_panel)[np.asarray(m.faces)]
-        posed = skin_garment(np.asarray(m.vertices, np.float32), welded_faces, skinning, k=self.k,
-                             smoothing=self.smoothing, body_mask=body_mask)
-        posed = body_frame(body).to_world(posed)
+        posed = skin_rest_garment(m, body, k=self.k, smoothing=self.smoothing)
         posed_mesh = GarmentMeshData(m.category, posed, m.panel_uv, m.panel_side, m.faces, m.vertex_of_panel)
         return PriorResult(rest, PosedGarment(posed_mesh))
 

@@ -46,6 +46,7 @@ __all__ = [
     "garment_skinning_weights",
     "skin",
     "skin_garment",
+    "skin_rest_garment",
     "world_transform",
 ]
 
@@ -279,3 +280,49 @@ def skin_garment(
     w = garment_skinning_weights(garment_rest, skinning.rest_vertices, skinning.weights, k=k,
                                  smoothing=smoothing, faces=faces, body_mask=body_mask)
     return skin(garment_rest, w, skinning.posed_transforms, source_transforms=skinning.rest_transforms)
+
+
+# body parts that never lend skinning weights, and those that do not for lower-body garments
+SKINNING_NEVER = ("head", "hand_left", "hand_right")
+SKINNING_ARMS = ("upper_arm_left", "upper_arm_right", "lower_arm_left", "lower_arm_right")
+LOWER_BODY_CATEGORIES = ("skirt", "trousers")
+
+
+def skin_rest_garment(rest_mesh: Any, body: Any, k: int = 8, smoothing: int = 50) -> np.ndarray:
+    """Pose a rest garment ``G_rest`` with the skinning of a body estimate, in the world frame.
+
+    The ISP baseline's deformation (paper Sec. 5), shared by the ``isp_skinning`` prior and the
+    ``skinned_rest`` start of the ``disp`` prior. Hands and head never lend weights, nor the arms
+    to a skirt or trousers; the weights are diffused over the welded garment mesh by
+    ``smoothing`` iterations (:func:`garment_skinning_weights`). The body is rebuilt from the
+    estimate's anny ``shape`` and ``pose`` (model resolution ``params["resolution"]``, ``"full"``
+    when absent) and the result is placed by the body's frame
+    (:func:`dmap.geometry.frames.body_frame`).
+
+    Args:
+        rest_mesh: ``dmap.types.GarmentMeshData`` settled on the A-pose body of the same shape.
+        body: ``dmap.types.BodyEstimate`` with anny parameters.
+        k, smoothing: see :func:`garment_skinning_weights`.
+
+    Returns:
+        ``(V, 3)`` float64 posed vertices of ``rest_mesh`` (world frame).
+
+    Raises:
+        InputError: the estimate has no anny ``shape`` and ``pose``.
+    """
+    from dmap.geometry.frames import body_frame
+    from dmap.synth.body import PART_NAMES, BodyModel
+
+    params = getattr(body, "params", None) or {}
+    if "shape" not in params or "pose" not in params:
+        raise InputError(f"skinning a rest garment needs a body estimate with anny 'shape' and 'pose' "
+                         f"parameters, got {sorted(params)}")
+    resolution = str(np.asarray(params.get("resolution", "full")))
+    skinning = body_skinning(BodyModel(resolution), np.asarray(params["shape"], np.float64),
+                             np.asarray(params["pose"], np.float32))
+    excluded = SKINNING_NEVER + (SKINNING_ARMS if rest_mesh.category in LOWER_BODY_CATEGORIES else ())
+    body_mask = ~np.isin(skinning.part_ids, [PART_NAMES.index(p) + 1 for p in excluded])
+    welded_faces = np.asarray(rest_mesh.vertex_of_panel)[np.asarray(rest_mesh.faces)]
+    posed = skin_garment(np.asarray(rest_mesh.vertices, np.float32), welded_faces, skinning, k=k,
+                         smoothing=smoothing, body_mask=body_mask)
+    return body_frame(body).to_world(posed)

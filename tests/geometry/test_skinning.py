@@ -198,3 +198,13 @@ def test_plugin_import_is_cheap():
             "bad = [m for m in ('torch', 'anny', 'warp', 'hydra') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_skin_rest_garment_needs_anny_parameters():
+    from types import SimpleNamespace
+
+    from dmap.errors import InputError
+    from dmap.geometry.skinning import skin_rest_garment
+
+    with pytest.raises(InputError, match="'shape' and 'pose'"):
+        skin_rest_garment(SimpleNamespace(category="skirt"), SimpleNamespace(params={"betas": 0}))
