@@ -49,7 +49,7 @@ _SAMPLERS = ("ddim", "ddpm")
 _GUIDANCE = ("exact", "jacobian_free")
 _OUTPUT_MASKS = ("panel", "intersect", "predicted")
 _INITS = ("mean", "iou", "objective")
-_STARTS = ("noise", "nearest_fill")
+_STARTS = ("noise", "nearest_fill", "skinned_rest")
 _RHO_SCHEDULES = ("constant", "sqrt_alpha_bar")
 _DEVICES = ("auto", "cpu", "cuda")
 STEP_NAMES = ("latent_fit", "rest_mesh", "uv_completion", "posed_mesh")
@@ -107,8 +107,14 @@ class DISPConfig:
             would fall back to the nearest filled cell, flattening the garment.
         start: ``"noise"`` (the paper: reverse diffusion from pure noise) or ``"nearest_fill"``
             (SDEdit: U~ completed by nearest-neighbour filling inside ``M``, noised to
-            ``strength * T``, then the remaining sampler steps with the same guidance).
-        strength: fraction of the schedule run from the ``"nearest_fill"`` start.
+            ``strength * T``, then the remaining sampler steps with the same guidance) or
+            ``"skinned_rest"`` (the same SDEdit from G_rest skinned to the body estimate -- the ISP
+            baseline's garment, ``dmap.geometry.skinning.skin_rest_garment`` -- rasterised into
+            ``M`` and moved smoothly onto U~ where U~ is observed,
+            ``dmap.geometry.uvmap.blend_observations``). Not in the paper, which starts from noise.
+        strength: fraction of the schedule run from the ``"nearest_fill"`` or ``"skinned_rest"``
+            start.
+        skin_k, skin_smoothing: skinning of the ``"skinned_rest"`` start (as ``isp_skinning``).
         keep_observed: replace ``U^`` by ``U~`` on the observed cells after sampling (data
             consistency, not in the paper; default off).
         seed: seed of the sampler's noise.
@@ -135,6 +141,8 @@ class DISPConfig:
     output_mask: str = "panel"
     start: str = "noise"
     strength: float = 0.5
+    skin_k: int = 8
+    skin_smoothing: int = 50
     keep_observed: bool = False
     seed: int = 0
     device: str = "auto"
@@ -154,7 +162,7 @@ def _check_config(cfg: Any) -> None:
         if value not in choices:
             raise ConfigError(f"garment_prior.{key}={value!r} is not one of {', '.join(choices)}")
     for key, low in (("iterations", 0), ("steps", 1), ("grid_resolution", 4), ("threads", 0),
-                     ("uv_resolution", 0)):
+                     ("uv_resolution", 0), ("skin_k", 1), ("skin_smoothing", 0)):
         if int(_get(cfg, key)) < low:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= {low}")
     for key in ("lr", "lambda_area", "lambda_z", "rho", "eta"):
@@ -479,8 +487,17 @@ class DISPPrior:
 
         # 3. U^ by guided reverse diffusion from U~, M~ and M (in the prior's frame).
         t0 = time.perf_counter()
+        start = str(_get(cfg, "start"))
+        initial_uv = None
+        if start == "skinned_rest":
+            initial_uv = _skinned_rest_map(rest_mesh, body, panel_mask | partial_mask, partial.resolution,
+                                           int(_get(cfg, "skin_k")), int(_get(cfg, "skin_smoothing")))
+            timings["skinned_rest"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
         if frame is not None:
             partial_uv = frame.uv_to_local(partial_uv, partial_mask)
+            if initial_uv is not None:
+                initial_uv = frame.uv_to_local(initial_uv, panel_mask | partial_mask)
         rho = float(_get(cfg, "rho"))
         uv_map, uv_mask, guidance = complete_uv_map(
             w.prior, partial_uv, partial_mask, panel_mask, category, w.normaliser,
@@ -489,8 +506,8 @@ class DISPPrior:
             rho=None if rho == 0 else rho, normalise_step=bool(_get(cfg, "normalise_step")),
             rho_schedule=str(_get(cfg, "rho_schedule")),
             seed=int(_get(cfg, "seed")), output_mask=str(_get(cfg, "output_mask")),
-            start=str(_get(cfg, "start")), strength=float(_get(cfg, "strength")),
-            keep_observed=bool(_get(cfg, "keep_observed")), return_guidance=True)
+            start="guess" if start == "skinned_rest" else start, strength=float(_get(cfg, "strength")),
+            initial_uv=initial_uv, keep_observed=bool(_get(cfg, "keep_observed")), return_guidance=True)
         self.last_guidance = guidance
         uv_map = uv_map.numpy().astype(np.float32)
         uv_mask = uv_mask.numpy().astype(bool)
@@ -511,6 +528,22 @@ class DISPPrior:
         self.timings = timings
 
         return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
+
+
+def _skinned_rest_map(rest_mesh, body, region, resolution: int, k: int, smoothing: int):
+    """G_rest skinned to ``body`` as a UV map valid on every cell of ``region`` (world frame)."""
+    import numpy as np
+
+    from dmap.geometry.skinning import skin_rest_garment
+    from dmap.geometry.uvmap import fill_nearest, rasterize_uv_map
+
+    posed = skin_rest_garment(rest_mesh, body, k=k, smoothing=smoothing)
+    uv_map, mask = rasterize_uv_map(np.asarray(rest_mesh.panel_uv), np.asarray(rest_mesh.panel_side),
+                                    np.asarray(rest_mesh.faces), posed[np.asarray(rest_mesh.vertex_of_panel)],
+                                    int(resolution))
+    if not mask.any():
+        raise NumericalError("the skinned rest garment covers no UV cell; raise garment_prior.grid_resolution")
+    return fill_nearest(uv_map, mask, region)
 
 
 def _make_disp(config: Any) -> DISPPrior:

@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from dmap.diffusion.sampling import SamplerConfig, sample
-from dmap.geometry.uvmap import fill_nearest
+from dmap.geometry.uvmap import blend_observations, fill_nearest
 from dmap.diffusion.schedule import NoiseSchedule
 
 __all__ = [
@@ -447,8 +447,9 @@ def complete_uv_map(
     reduction: Literal["mean", "sum"] = "mean",
     seed: int = 0,
     output_mask: Literal["predicted", "intersect", "panel"] = "predicted",
-    start: Literal["noise", "nearest_fill"] = "noise",
+    start: Literal["noise", "nearest_fill", "guess"] = "noise",
     strength: float = 1.0,
+    initial_uv: Any | None = None,
     keep_observed: bool = False,
     progress: bool = False,
     return_guidance: bool = False,
@@ -468,7 +469,8 @@ def complete_uv_map(
         steps: Sampler steps.
         eta: DDIM stochasticity.
         guidance_mode: ``"exact"`` or ``"jacobian_free"``.
-        rho: Guidance step size; default :func:`default_rho` (``2.5 * |M~| / steps``).
+        rho: Guidance step size; default :func:`default_rho` (``2.5 * |M~| / steps``, with
+            ``steps`` the full count also when a ``strength < 1`` start runs only part of them).
         rho_schedule: ``"constant"`` or ``"sqrt_alpha_bar"`` (see :class:`DISPGuidance`).
         normalise_step: DPS step rule ``rho / L``.
         reduction: Loss reduction (see :class:`DISPGuidance`).
@@ -482,9 +484,13 @@ def complete_uv_map(
             nearest cell that both masks keep (``dmap.geometry.uvmap.fill_nearest``).
         start: ``"noise"`` (the paper: reverse diffusion from pure noise) or ``"nearest_fill"``:
             partial reverse diffusion (SDEdit) from U~ completed by nearest-neighbour filling inside
-            ``M`` (or ``M~`` without a panel mask), noised to ``strength * T``.
-        strength: Fraction of the schedule run from the ``"nearest_fill"`` start (ignored for
-            ``"noise"``).
+            ``M`` (or ``M~`` without a panel mask), noised to ``strength * T``; or ``"guess"``: the
+            same from ``initial_uv`` moved onto U~ (:func:`dmap.geometry.uvmap.blend_observations`:
+            U~ on the observed cells, the guess plus a smooth correction elsewhere).
+        strength: Fraction of the schedule run from the ``"nearest_fill"`` or ``"guess"`` start
+            (ignored for ``"noise"``).
+        initial_uv: ``(2, 3, R, R)`` metres, the complete guess of ``start="guess"``, valid on every
+            cell of ``M`` and of M~ (e.g. the rest garment skinned to the body).
         keep_observed: Replace the result by ``U~`` on the observed cells (inpainting-style data
             consistency; not in the paper, where the observations act only through the guidance).
         progress: Show a tqdm bar.
@@ -498,9 +504,9 @@ def complete_uv_map(
     guidance = DISPGuidance(partial_uv, partial_mask, panel_mask, cat, normaliser,
                             rho=0.0 if rho is None else rho, mode=guidance_mode,
                             normalise_step=normalise_step, reduction=reduction, rho_schedule=rho_schedule)
-    if rho is None:  # the steps that actually run: all of them, or the last strength * steps
-        run = steps if start != "nearest_fill" else max(1, round(steps * float(strength)))
-        guidance.rho = default_rho(run, guidance.num_observed)
+    if rho is None:  # per step as in a full run, also for a partial (SDEdit) run: a short run
+        # with rho scaled up by 1 / strength overshoots (one step at 25x the kick diverges)
+        guidance.rho = default_rho(steps, guidance.num_observed)
     cfg = getattr(model, "config", None)
     if cfg is not None and (cfg.in_channels != 4 or cfg.cond_channels != 0):
         raise ValueError(f"complete_uv_map: the prior must take 4 channels and no conditions, got "
@@ -508,13 +514,24 @@ def complete_uv_map(
     model_category = cat if cfg is None or cfg.num_class_embeds is not None else None
     r = guidance.resolution
     device = next(model.parameters()).device
-    if start not in ("noise", "nearest_fill"):
-        raise ValueError(f"complete_uv_map: start {start!r} not in ['nearest_fill', 'noise']")
+    if start not in ("noise", "nearest_fill", "guess"):
+        raise ValueError(f"complete_uv_map: start {start!r} not in ['guess', 'nearest_fill', 'noise']")
+    if (start == "guess") != (initial_uv is not None):
+        raise ValueError("complete_uv_map: initial_uv is given exactly when start='guess'")
     observed_np = guidance.observed_cells.numpy()
     x_start = None
-    if start == "nearest_fill":
+    if start != "noise":
         region = observed_np if panel_mask is None else np.asarray(_as_tensor(panel_mask, None).bool()) | observed_np
-        filled = fill_nearest(np.nan_to_num(np.asarray(_as_tensor(partial_uv))), observed_np, region)
+        observed_uv = np.nan_to_num(np.asarray(_as_tensor(partial_uv)))
+        if start == "nearest_fill":
+            filled = fill_nearest(observed_uv, observed_np, region)
+        else:
+            guess = np.asarray(_as_tensor(initial_uv), np.float32)
+            if guess.shape != observed_uv.shape:
+                raise ValueError(f"complete_uv_map: initial_uv must have shape {observed_uv.shape}, got {guess.shape}")
+            if not np.isfinite(np.where(region[:, None], guess, 0.0)).all():
+                raise ValueError("complete_uv_map: initial_uv has NaN or infinite positions inside the panel mask")
+            filled = blend_observations(guess, observed_uv, observed_np, region)
         x_start = normaliser.encode(filled, region, cat)[None].to(device)
     gen = torch.Generator().manual_seed(int(seed))
     x_T = torch.randn((1, 4, r, 2 * r), generator=gen)

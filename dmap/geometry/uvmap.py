@@ -184,6 +184,55 @@ def fill_nearest(uv_map: np.ndarray, valid: np.ndarray, target: np.ndarray) -> n
     return out
 
 
+def blend_observations(guess: np.ndarray, observed_uv: np.ndarray, observed: np.ndarray,
+                       region: np.ndarray, smoothing: int = 200) -> np.ndarray:
+    """Move a complete guess onto the observed cells, smoothly (observations win where they exist).
+
+    The residual ``observed_uv - guess`` is known on the observed cells; inside each panel that
+    has observations it is extended over ``region`` by nearest-neighbour filling
+    (:func:`fill_nearest`) and then relaxed by ``smoothing`` Jacobi iterations of the 4-neighbour
+    mean with the observed cells held fixed (towards the harmonic extension, so the correction has
+    no seams where the nearest observed cell changes). A panel without observations takes the
+    other panel's extended residual at the same ``(u, v)`` (front and back meet at their side
+    seams there). The result is ``guess + residual`` inside ``region``, exactly ``observed_uv`` on
+    the observed cells and the sentinel elsewhere.
+
+    Args:
+        guess: ``(2, 3, R, R)`` positions, valid on every cell of ``region``.
+        observed_uv: ``(2, 3, R, R)`` observed positions (read on ``observed`` only).
+        observed: ``(2, R, R)`` bool, the observed cells (those outside ``region`` are ignored).
+        region: ``(2, R, R)`` bool, the cells of the result.
+        smoothing: Jacobi iterations (0: the nearest-neighbour extension alone).
+
+    Returns:
+        ``(2, 3, R, R)`` float32.
+    """
+    guess = np.asarray(guess, np.float32)
+    region = np.asarray(region, bool)
+    observed = np.asarray(observed, bool) & region
+    if not observed.any():
+        return np.where(region[:, None], guess, SENTINEL).astype(np.float32)
+    diff = np.asarray(observed_uv, np.float32) - guess
+    seen = observed.any(axis=(1, 2))  # (2,) panels with observations
+    residual = fill_nearest(np.where(observed[:, None], diff, 0.0), observed, region & seen[:, None, None])
+    residual = np.where((region & seen[:, None, None])[:, None], residual, 0.0)
+    free = region & ~observed & seen[:, None, None]  # (2, R, R)
+    if smoothing > 0 and free.any():
+        wpad = np.pad(region.astype(np.float32), ((0, 0), (1, 1), (1, 1)))
+        count = wpad[:, :-2, 1:-1] + wpad[:, 2:, 1:-1] + wpad[:, 1:-1, :-2] + wpad[:, 1:-1, 2:]
+        update = (free & (count > 0))[:, None]
+        count = np.maximum(count, 1.0)[:, None]
+        for _ in range(int(smoothing)):
+            p = np.pad(residual, ((0, 0), (0, 0), (1, 1), (1, 1)))  # zero outside region already
+            total = p[..., :-2, 1:-1] + p[..., 2:, 1:-1] + p[..., 1:-1, :-2] + p[..., 1:-1, 2:]
+            residual = np.where(update, total / count, residual)
+    if not seen.all():
+        residual = fill_nearest(residual, region & seen[:, None, None], region)
+    out = np.where(region[:, None], guess + residual, SENTINEL)
+    out = np.where(observed[:, None], np.asarray(observed_uv, np.float32), out)
+    return out.astype(np.float32)
+
+
 def _mask_of(uv_map: np.ndarray) -> np.ndarray:
     return ~np.all(uv_map == SENTINEL, axis=1)
 
@@ -324,7 +373,9 @@ def from_network_layout(x: Any, threshold: float = 0.5):
 
 __all__ = [
     "SENTINEL",
+    "blend_observations",
     "cell_centers",
+    "fill_nearest",
     "from_network_layout",
     "rasterize_uv_map",
     "sample_uv_map",

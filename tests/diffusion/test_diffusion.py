@@ -284,6 +284,30 @@ class TestGuidance:
             sample(res.model, (1, 4, R, 2 * R), x_start=torch.zeros(1, 4, R, 2 * R), strength=0.0)
 
 
+    def test_guess_start_stays_near_the_guess_and_checks_it(self, toy_prior):
+        """start="guess": SDEdit from a complete guess moved onto U~ (blend_observations)."""
+        res, norm, mask, _ = toy_prior
+        gt = toy_maps(1, 4)[0][0]
+        partial, pm = _half_observed(gt, mask)
+        guess = np.where(mask[:, None], gt + 0.05, -1.0).astype(np.float32)  # off by 5 cm everywhere
+        uv, m = complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=20, start="guess",
+                                initial_uv=guess, strength=0.05, output_mask="panel")
+        back = mask[1]
+        err_guess = np.abs(uv[1].numpy()[:, back] - gt[1][:, back]).mean()
+        noise, _ = complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=20, output_mask="panel")
+        err_noise = np.abs(noise[1].numpy()[:, back] - gt[1][:, back]).mean()
+        assert err_guess < 0.5 * err_noise, (err_guess, err_noise)
+        with pytest.raises(ValueError, match="initial_uv is given exactly"):
+            complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=2, start="guess")
+        with pytest.raises(ValueError, match="shape"):
+            complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=2, start="guess",
+                            initial_uv=guess[:, :, :-1])
+        bad = guess.copy()
+        bad[1, 0][mask[1]] = np.nan
+        with pytest.raises(ValueError, match="NaN"):
+            complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=2, start="guess", initial_uv=bad)
+
+
 # ----------------------------------------------------------------------------- training
 class TestTraining:
     def test_log_checkpoint_and_resume(self, toy_prior, tmp_path):

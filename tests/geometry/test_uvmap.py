@@ -165,3 +165,31 @@ def test_fill_nearest_copies_nearest_valid_cell_and_borrows_across_panels():
     assert (out.transpose(0, 2, 3, 1)[~target] == -1).all()
     with pytest.raises(ValueError, match="no valid cell"):
         fill_nearest(uv, np.zeros_like(valid), target)
+
+
+def test_blend_observations_is_exact_on_observed_cells_and_smooth_between():
+    from dmap.geometry.uvmap import blend_observations
+
+    R = 8
+    region = np.zeros((2, R, R), bool)
+    region[:, 1:7, 1:7] = True
+    guess = np.zeros((2, 3, R, R), np.float32)
+    guess[:, 1] = 0.5  # a flat guess
+    observed_uv = guess.copy()
+    observed = np.zeros((2, R, R), bool)
+    observed[0, 1:7, 1] = observed[0, 1:7, 6] = True  # front: left and right columns observed
+    observed_uv[0, 0, :, 1], observed_uv[0, 0, :, 6] = 0.0, 1.0  # x residual 0 on the left, 1 on the right
+    out = blend_observations(guess, observed_uv, observed, region, smoothing=500)
+    np.testing.assert_array_equal(out[0][:, observed[0]], observed_uv[0][:, observed[0]])
+    assert (out.transpose(0, 2, 3, 1)[~region] == -1).all()
+    # harmonic extension of a residual that is 0 and 1 on two opposite edges: linear in between
+    np.testing.assert_allclose(out[0, 0, 3, 1:7], np.linspace(0, 1, 6), atol=1e-3)
+    np.testing.assert_allclose(out[0, 1][region[0]], 0.5, atol=1e-6)  # y residual is zero everywhere
+    # the back has no observation: it takes the front's residual at the same (u, v)
+    np.testing.assert_allclose(out[1, 0, 3, 1:7], np.linspace(0, 1, 6), atol=1e-3)
+    # without smoothing the nearest observed residual is copied (a step, not a ramp)
+    step = blend_observations(guess, observed_uv, observed, region, smoothing=0)
+    np.testing.assert_allclose(step[0, 0, 3, 1:7], [0, 0, 0, 1, 1, 1])
+    # nothing observed: the guess itself inside the region
+    alone = blend_observations(guess, observed_uv, np.zeros_like(observed), region)
+    np.testing.assert_array_equal(alone[:, :, region[0]], guess[:, :, region[0]])

@@ -131,6 +131,32 @@ def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
     _one_line(exc)
 
 
+@pytest.mark.parametrize("which", ["world", "body"])
+def test_skinned_rest_start_stays_near_the_skinned_rest_garment(registry, bundle, body_frame_bundle, which):
+    """start=skinned_rest: SDEdit from G_rest skinned to the body and moved onto U~. With a tiny
+    strength the result stays at that guess (in the world frame also for a body-frame prior);
+    from noise it does not."""
+    from dmap.geometry.uvmap import blend_observations
+    from dmap.io import load_input
+    from dmap_plugins.disp import _skinned_rest_map
+
+    weights = bundle if which == "world" else body_frame_bundle
+    inp = load_input(FIXTURE / "skirt" / "000000.npz")
+    errors = {}
+    for start in ("skinned_rest", "noise"):
+        pipeline = _pipeline(registry, _fast_config(weights, start=start, strength=0.02, steps=50))
+        result = pipeline.run(inp)
+        partial, rest, posed = result.observations.partial_uv, result.prior.rest, result.prior.posed
+        region = rest.panel_mask | np.asarray(partial.mask)
+        guess = blend_observations(_skinned_rest_map(rest.mesh, result.observations.body, region, R, 8, 50),
+                                   np.asarray(partial.positions), np.asarray(partial.mask), region)
+        inside = posed.uv_mask
+        errors[start] = float(np.median(np.linalg.norm(posed.uv_map - guess, axis=1)[inside]))
+        if start == "skinned_rest":
+            assert "skinned_rest" in pipeline.stages["garment_prior"].timings
+    assert errors["skinned_rest"] < 0.15 * errors["noise"], errors  # measured 3.4 vs 38 cm (world)
+
+
 def test_anchored_isp_places_the_rest_garment_on_the_body(tmp_path_factory):
     """An ISP with rest_anchor=joint puts G_rest at the body's anchor joint and needs the body."""
     import dataclasses
