@@ -192,6 +192,9 @@ class DISPWeights:
         categories: categories the bundle covers (ISP, prior and normaliser all know them).
         frame: where the prior sees garments, ``"world"`` (metadata without ``frame``) or
             ``"body"`` (``dmap.geometry.frames``).
+        target: what the prior's maps hold, ``"position"`` (metadata without ``target``) or
+            ``"residual"`` (positions minus the rest garment skinned to the body; body frame).
+        skinning: ``{"k", "smoothing"}`` of a residual prior's skinning (as it was trained).
     """
 
     root: Any
@@ -202,6 +205,8 @@ class DISPWeights:
     resolution: int
     categories: tuple[str, ...]
     frame: str = "world"
+    target: str = "position"
+    skinning: dict | None = None
 
 
 def _read_json(path) -> Any:
@@ -322,15 +327,25 @@ def load_disp_weights(location: str, device: str = "cpu") -> DISPWeights:
                  and (n_cls is None or CATEGORIES.index(c) < n_cls))
     if not cats:
         raise ModelFileError(f"{root}: the ISP model ({sorted(isp)}) and the UV prior share no garment category")
-    from dmap.geometry.frames import FRAMES
+    from dmap.geometry.frames import FRAMES, PRIOR_TARGETS
 
     frame = meta.get("frame", "world")
     if frame not in FRAMES:
         raise ModelFileError(f"{root / 'prior'}: metadata frame={frame!r} is not one of {', '.join(FRAMES)}")
+    target = meta.get("target", "position")
+    if target not in PRIOR_TARGETS:
+        raise ModelFileError(f"{root / 'prior'}: metadata target={target!r} is not one of {', '.join(PRIOR_TARGETS)}")
+    skinning = None
+    if target == "residual":
+        skinning = meta.get("skinning")
+        if (frame != "body" or not isinstance(skinning, dict)
+                or not all(isinstance(skinning.get(k), int) for k in ("k", "smoothing"))):
+            raise ModelFileError(f"{root / 'prior'}: a residual prior needs frame=body and integer skinning "
+                                 f"k and smoothing in its metadata, got frame={frame!r}, skinning={skinning!r}")
     for m in {id(m): m for m in isp.values()}.values():
         m.to(device).eval()
     prior.to(torch.device(device)).eval()
-    return DISPWeights(root, isp, prior, normaliser, schedule, res, cats, frame)
+    return DISPWeights(root, isp, prior, normaliser, schedule, res, cats, frame, target, skinning)
 
 
 class DISPPrior:
@@ -488,16 +503,27 @@ class DISPPrior:
         # 3. U^ by guided reverse diffusion from U~, M~ and M (in the prior's frame).
         t0 = time.perf_counter()
         start = str(_get(cfg, "start"))
-        initial_uv = None
-        if start == "skinned_rest":
-            initial_uv = _skinned_rest_map(rest_mesh, body, panel_mask | partial_mask, partial.resolution,
+        region = panel_mask | partial_mask
+        initial_uv = base = None
+        if w.target == "residual":  # the prior models U minus G_rest skinned with its own weights
+            base = _skinned_rest_map(rest_mesh, body, region, partial.resolution,
+                                     int(w.skinning["k"]), int(w.skinning["smoothing"]))
+        elif start == "skinned_rest":
+            initial_uv = _skinned_rest_map(rest_mesh, body, region, partial.resolution,
                                            int(_get(cfg, "skin_k")), int(_get(cfg, "skin_smoothing")))
+        if base is not None or initial_uv is not None:
             timings["skinned_rest"] = time.perf_counter() - t0
             t0 = time.perf_counter()
         if frame is not None:
             partial_uv = frame.uv_to_local(partial_uv, partial_mask)
             if initial_uv is not None:
-                initial_uv = frame.uv_to_local(initial_uv, panel_mask | partial_mask)
+                initial_uv = frame.uv_to_local(initial_uv, region)
+            if base is not None:
+                base = frame.uv_to_local(base, region)
+        if base is not None:
+            partial_uv = np.where(partial_mask[:, None], partial_uv - base, partial_uv)
+            if start == "skinned_rest":  # the skinned rest garment itself: a zero residual
+                initial_uv = np.where(region[:, None], np.zeros_like(base), -1.0).astype(np.float32)
         rho = float(_get(cfg, "rho"))
         uv_map, uv_mask, guidance = complete_uv_map(
             w.prior, partial_uv, partial_mask, panel_mask, category, w.normaliser,
@@ -511,6 +537,9 @@ class DISPPrior:
         self.last_guidance = guidance
         uv_map = uv_map.numpy().astype(np.float32)
         uv_mask = uv_mask.numpy().astype(bool)
+        if base is not None:  # back to positions; the skinned rest garment exists inside M and M~ only
+            uv_mask = uv_mask & region
+            uv_map = np.where(uv_mask[:, None], uv_map + base, -1.0).astype(np.float32)
         if frame is not None:
             uv_map = frame.uv_to_world(uv_map, uv_mask & np.isfinite(uv_map).all(axis=1))
         if not np.isfinite(uv_map).all():
@@ -532,18 +561,14 @@ class DISPPrior:
 
 def _skinned_rest_map(rest_mesh, body, region, resolution: int, k: int, smoothing: int):
     """G_rest skinned to ``body`` as a UV map valid on every cell of ``region`` (world frame)."""
-    import numpy as np
-
     from dmap.geometry.skinning import skin_rest_garment
-    from dmap.geometry.uvmap import fill_nearest, rasterize_uv_map
+    from dmap.geometry.uvmap import rasterize_garment
 
-    posed = skin_rest_garment(rest_mesh, body, k=k, smoothing=smoothing)
-    uv_map, mask = rasterize_uv_map(np.asarray(rest_mesh.panel_uv), np.asarray(rest_mesh.panel_side),
-                                    np.asarray(rest_mesh.faces), posed[np.asarray(rest_mesh.vertex_of_panel)],
-                                    int(resolution))
-    if not mask.any():
-        raise NumericalError("the skinned rest garment covers no UV cell; raise garment_prior.grid_resolution")
-    return fill_nearest(uv_map, mask, region)
+    try:
+        return rasterize_garment(rest_mesh, skin_rest_garment(rest_mesh, body, k=k, smoothing=smoothing),
+                                 int(resolution), region)
+    except ValueError as exc:
+        raise NumericalError(f"DISP: {exc}; raise garment_prior.grid_resolution") from None
 
 
 def _make_disp(config: Any) -> DISPPrior:

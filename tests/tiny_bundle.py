@@ -24,7 +24,7 @@ def fixture_samples():
 def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: int = 60,
                       isp_width: int = 32, isp_depth: int = 2, prior_channels: tuple[int, int] = (8, 16),
                       normaliser_file: bool = False, frame: str | None = None,
-                      rest_anchor: str = "none") -> Path:
+                      rest_anchor: str = "none", target: str = "position") -> Path:
     """Write a DISP bundle to ``out_dir`` (scratch files go to ``work``).
 
     Args:
@@ -39,6 +39,8 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
             normaliser in it; ``None`` records none (read as ``"world"``).
         rest_anchor: the ISP's ``rest_anchor`` (``"joint"``: rest positions relative to the
             fixture bodies' anchor joints).
+        target: the prior's ``target``; ``"residual"`` (needs ``frame="body"``) fits the normaliser
+            on the posed maps minus the skinned rest garments (``dmap.train.data``).
 
     Returns:
         The bundle folder.
@@ -77,11 +79,21 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
     prior = DenoiserModel(UNetConfig(sample_size=(resolution, 2 * resolution), block_out_channels=(c0, c1),
                                      norm_num_groups=c0 // 2, attention_head_dim=8))
     maps = [s.uv_map(resolution, frame=frame or "world") for s in samples]
+    if target == "residual":
+        import numpy as np
+
+        from dmap.train.data import residual_maps, skinned_rest_maps
+
+        uv, masks = np.stack([m for m, _ in maps]), np.stack([k for _, k in maps])
+        res = residual_maps(uv, masks, skinned_rest_maps(samples, resolution, masks))
+        maps = list(zip(res, masks))
     norm = UVNormaliser.fit([m for m, _ in maps], [k for _, k in maps],
                             [CATEGORIES.index(s.category) for s in samples])
     meta = {"objective": "epsilon", "normaliser": norm.to_dict()}
     if frame is not None:
         meta["frame"] = frame
+    if target != "position":
+        meta["target"], meta["skinning"] = target, {"k": 8, "smoothing": 50}
     if not normaliser_file:
         meta["uv_resolution"] = resolution
     save_denoiser(prior, work / "prior", metadata=meta)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import sys
 import time
@@ -29,6 +30,7 @@ from omegaconf import MISSING
 
 from dmap.cli.common import run_guarded
 from dmap.errors import ConfigError, InputError, ModelFileError
+from dmap.geometry.frames import PRIOR_TARGETS
 from dmap.types import CATEGORIES
 
 CONFIG_NAME = "train"
@@ -36,6 +38,10 @@ RUN_FILE = "run.json"
 METRICS_FILE = "metrics.json"
 CONFIG_FILE = "train_config.yaml"
 BUNDLE_FORMAT = "dmap.disp-bundle"
+RESIDUAL_MARGIN = 1.5
+"""Scale margin of a residual prior's normaliser: the samplers clip ``x0_hat`` to the normaliser's
+range, and the residuals against ISP's fitted G_rest are larger than those against the simulated
+rest garment the prior is trained on."""
 
 
 class Task(Enum):
@@ -112,10 +118,21 @@ class PriorSettings:
     before the view rotation, so every training garment faces the same way) or ``world`` (as the
     images see them; the shipped ``disp-v1`` prior). It is stored in the checkpoint's metadata;
     a resumed run keeps the frame it was started with.
+
+    ``target`` is what the prior models: ``position`` (the paper: the posed UV map ``U`` itself)
+    or ``residual`` (*deviation*: ``U`` minus the sample's rest garment skinned to its body,
+    ``dmap.train.data.skinned_rest_maps``, in the body frame; at reconstruction time the ``disp``
+    prior adds back ISP's ``G_rest`` skinned to the body estimate). The residuals are a few cm
+    where positions span a metre, so a small prior trained on a CPU reaches a given error in metres
+    far sooner (docs/training.md). ``skin_k`` and ``skin_smoothing`` are the skinning weights'
+    ``k`` and ``smoothing`` (as ``isp_skinning``); all three are stored in the checkpoint.
     """
 
     steps: int = 10_000
     frame: str = "body"
+    target: str = "position"
+    skin_k: int = 8
+    skin_smoothing: int = 50
     block_out_channels: List[int] = field(default_factory=lambda: [32, 64, 128, 128])
     layers_per_block: int = 1
     attention_levels: int = 1
@@ -257,6 +274,12 @@ def validate(s: TrainSettings) -> None:
         _check(s.prior.log_every >= 1 and s.prior.checkpoint_every >= 1,
                "prior.log_every and prior.checkpoint_every must be >= 1")
         _check(s.prior.frame in ("world", "body"), f"prior.frame must be world or body, got {s.prior.frame!r}")
+        _check(s.prior.target in PRIOR_TARGETS,
+               f"prior.target must be one of {', '.join(PRIOR_TARGETS)}, got {s.prior.target!r}")
+        _check(s.prior.target != "residual" or s.prior.frame == "body",
+               "prior.target=residual needs prior.frame=body (the skinned rest garment is built in the body frame)")
+        _check(s.prior.skin_k >= 1 and s.prior.skin_smoothing >= 0,
+               f"prior.skin_k must be >= 1 and prior.skin_smoothing >= 0, got {s.prior.skin_k}, {s.prior.skin_smoothing}")
         diffusion_train_config(s)
 
 
@@ -605,10 +628,37 @@ def _prior_step(out: Path) -> int:
     return int(json.loads(p.read_text())["step"]) if p.is_file() else 0
 
 
+def _skinned_rest_cache(s: TrainSettings, out: Path, samples: Any, masks: Any) -> Any:
+    """The skinned rest maps of a residual prior's samples, computed once per run folder.
+
+    Stored in ``<out_dir>/skinned_rest.npz`` with the sample list's sha256, ``R`` and the skinning
+    settings; recomputed (about 0.5 s per sample) when any of them differs.
+    """
+    import numpy as np
+
+    from dmap.train.data import skinned_rest_maps
+
+    key = json.dumps({"samples": samples.sha256(), "uv_resolution": s.data.uv_resolution,
+                      "k": s.prior.skin_k, "smoothing": s.prior.skin_smoothing}, sort_keys=True)
+    path = out / "skinned_rest.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as f:
+            if str(f["key"]) == key and f["maps"].shape[0] == len(masks):
+                return f["maps"].astype(np.float32)
+    _log(f"dmap-train: skinning the rest garments of {len(masks)} samples (cached in {path})")
+    maps = skinned_rest_maps(samples.dataset(), s.data.uv_resolution, masks, k=s.prior.skin_k,
+                             smoothing=s.prior.skin_smoothing, progress=s.progress)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / "skinned_rest.partial.npz"
+    np.savez_compressed(tmp, maps=maps, key=np.array(key))
+    os.replace(tmp, path)
+    return maps
+
+
 def run_prior(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
     """``task=prior``: trains the UV diffusion prior on the samples' posed UV maps."""
     from dmap.diffusion.guidance import UVNormaliser
-    from dmap.train.data import PriorDataset, fit_normaliser, uv_maps, warn_missing
+    from dmap.train.data import PriorDataset, fit_normaliser, residual_maps, uv_maps, warn_missing
     from dmap.train.diffusion import train_diffusion
 
     samples = _prepare_run(s, out)
@@ -626,14 +676,23 @@ def run_prior(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
         if trained_in != s.prior.frame:
             raise ConfigError(f"the prior run {out} was trained in the {trained_in} frame; resume it with "
                               f"prior.frame={trained_in} or train into a new out_dir")
+        trained_target = meta.get("target", "position")
+        if trained_target != s.prior.target:
+            raise ConfigError(f"the prior run {out} models the {trained_target}; resume it with "
+                              f"prior.target={trained_target} or train into a new out_dir")
         if "normaliser" in meta:
             normaliser = UVNormaliser.from_dict(meta["normaliser"])
     maps = uv_maps(samples.dataset(), r, progress=s.progress, frame=s.prior.frame)
-    if normaliser is None:
-        normaliser = fit_normaliser(None, r, maps=maps)
+    extra: dict[str, Any] = {}
+    if s.prior.target == "residual":
+        base = _skinned_rest_cache(s, out, samples, maps[1])
+        maps = (residual_maps(maps[0], maps[1], base), maps[1], maps[2])
+        extra = {"skinning": {"k": s.prior.skin_k, "smoothing": s.prior.skin_smoothing}}
+    if normaliser is None:  # residuals against ISP's G_rest at run time exceed the simulated ones
+        normaliser = fit_normaliser(None, r, maps=maps, margin=RESIDUAL_MARGIN if s.prior.target == "residual" else 1.05)
     dataset = PriorDataset(None, r, normaliser, maps=maps)
     metadata = {"normaliser": normaliser.to_dict(), "uv_resolution": r, "categories": list(CATEGORIES),
-                "frame": s.prior.frame,
+                "frame": s.prior.frame, "target": s.prior.target, **extra,
                 "layout": "x0 (4, R, 2R) = [U normalised (3); M in {-1, 1}], front columns [0, R), back [R, 2R)"}
     _write_run(s, out, samples, {"unet": unet.to_dict(), "train": train.to_dict(), "metadata": metadata},
                cfg_yaml)

@@ -28,10 +28,14 @@ import numpy as np
 from dmap._checks import to_numpy
 from dmap.errors import InputError
 
-__all__ = ["FRAMES", "YawFrame", "body_frame", "fit_yaw_frame", "rotation_y"]
+__all__ = ["FRAMES", "PRIOR_TARGETS", "YawFrame", "body_frame", "fit_yaw_frame", "rotation_y"]
 
 FRAMES = ("world", "body")
 """Frames a garment prior can be trained in (metadata ``frame``; absent means ``"world"``)."""
+
+PRIOR_TARGETS = ("position", "residual")
+"""What a garment prior's UV maps hold (metadata ``target``; absent means ``"position"``): the posed
+positions, or the posed positions minus the rest garment skinned to the body (body frame only)."""
 
 
 def rotation_y(angle: float) -> np.ndarray:

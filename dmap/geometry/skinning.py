@@ -47,6 +47,7 @@ __all__ = [
     "skin",
     "skin_garment",
     "skin_rest_garment",
+    "skin_rest_garment_local",
     "world_transform",
 ]
 
@@ -288,32 +289,31 @@ SKINNING_ARMS = ("upper_arm_left", "upper_arm_right", "lower_arm_left", "lower_a
 LOWER_BODY_CATEGORIES = ("skirt", "trousers")
 
 
-def skin_rest_garment(rest_mesh: Any, body: Any, k: int = 8, smoothing: int = 50) -> np.ndarray:
-    """Pose a rest garment ``G_rest`` with the skinning of a body estimate, in the world frame.
+def skin_rest_garment_local(rest_mesh: Any, params: dict, k: int = 8, smoothing: int = 50) -> np.ndarray:
+    """Pose a rest garment ``G_rest`` with the skinning of an anny body, in the body's own frame.
 
-    The ISP baseline's deformation (paper Sec. 5), shared by the ``isp_skinning`` prior and the
-    ``skinned_rest`` start of the ``disp`` prior. Hands and head never lend weights, nor the arms
-    to a skirt or trousers; the weights are diffused over the welded garment mesh by
-    ``smoothing`` iterations (:func:`garment_skinning_weights`). The body is rebuilt from the
-    estimate's anny ``shape`` and ``pose`` (model resolution ``params["resolution"]``, ``"full"``
-    when absent) and the result is placed by the body's frame
-    (:func:`dmap.geometry.frames.body_frame`).
+    The ISP baseline's deformation (paper Sec. 5), shared by the ``isp_skinning`` prior, the
+    ``skinned_rest`` start of the ``disp`` prior and the residual UV prior (``prior.target``).
+    Hands and head never lend weights, nor the arms to a skirt or trousers; the weights are
+    diffused over the welded garment mesh by ``smoothing`` iterations
+    (:func:`garment_skinning_weights`). The body is built from anny ``params`` (``shape``,
+    ``pose``; model resolution ``params["resolution"]``, ``"full"`` when absent).
 
     Args:
         rest_mesh: ``dmap.types.GarmentMeshData`` settled on the A-pose body of the same shape.
-        body: ``dmap.types.BodyEstimate`` with anny parameters.
+        params: the body's anny parameters (``dmap.synth.body.Body.params``).
         k, smoothing: see :func:`garment_skinning_weights`.
 
     Returns:
-        ``(V, 3)`` float64 posed vertices of ``rest_mesh`` (world frame).
+        ``(V, 3)`` float64 posed vertices of ``rest_mesh`` in the body frame (the world frame
+        before any view rotation; ``dmap.geometry.frames``).
 
     Raises:
-        InputError: the estimate has no anny ``shape`` and ``pose``.
+        InputError: no anny ``shape`` and ``pose`` in ``params``.
     """
-    from dmap.geometry.frames import body_frame
     from dmap.synth.body import PART_NAMES, BodyModel
 
-    params = getattr(body, "params", None) or {}
+    params = params or {}
     if "shape" not in params or "pose" not in params:
         raise InputError(f"skinning a rest garment needs a body estimate with anny 'shape' and 'pose' "
                          f"parameters, got {sorted(params)}")
@@ -323,6 +323,26 @@ def skin_rest_garment(rest_mesh: Any, body: Any, k: int = 8, smoothing: int = 50
     excluded = SKINNING_NEVER + (SKINNING_ARMS if rest_mesh.category in LOWER_BODY_CATEGORIES else ())
     body_mask = ~np.isin(skinning.part_ids, [PART_NAMES.index(p) + 1 for p in excluded])
     welded_faces = np.asarray(rest_mesh.vertex_of_panel)[np.asarray(rest_mesh.faces)]
-    posed = skin_garment(np.asarray(rest_mesh.vertices, np.float32), welded_faces, skinning, k=k,
-                         smoothing=smoothing, body_mask=body_mask)
-    return body_frame(body).to_world(posed)
+    return skin_garment(np.asarray(rest_mesh.vertices, np.float32), welded_faces, skinning, k=k,
+                        smoothing=smoothing, body_mask=body_mask)
+
+
+def skin_rest_garment(rest_mesh: Any, body: Any, k: int = 8, smoothing: int = 50) -> np.ndarray:
+    """:func:`skin_rest_garment_local` for a body estimate, placed in the world by its frame.
+
+    Args:
+        rest_mesh: ``dmap.types.GarmentMeshData`` settled on the A-pose body of the same shape.
+        body: ``dmap.types.BodyEstimate`` with anny parameters; the result is placed by
+            :func:`dmap.geometry.frames.body_frame` (for a synthetic sample, its view rotation).
+        k, smoothing: see :func:`garment_skinning_weights`.
+
+    Returns:
+        ``(V, 3)`` float64 posed vertices of ``rest_mesh`` (world frame).
+
+    Raises:
+        InputError: the estimate has no anny ``shape`` and ``pose``.
+    """
+    from dmap.geometry.frames import body_frame
+
+    local = skin_rest_garment_local(rest_mesh, getattr(body, "params", None), k=k, smoothing=smoothing)
+    return body_frame(body).to_world(local)

@@ -184,6 +184,35 @@ def fill_nearest(uv_map: np.ndarray, valid: np.ndarray, target: np.ndarray) -> n
     return out
 
 
+def rasterize_garment(mesh: Any, positions: Any, resolution: int, region: Any = None) -> np.ndarray:
+    """UV map of a garment mesh's topology with other vertex positions, optionally filled on a region.
+
+    Args:
+        mesh: ``dmap.types.GarmentMeshData`` (its pattern: ``panel_uv``, ``panel_side``, ``faces``,
+            ``vertex_of_panel``).
+        positions: ``(V, 3)`` a position per welded vertex (e.g. the mesh skinned to a body).
+        resolution: ``R``.
+        region: ``(2, R, R)`` bool: the cells the result must fill (cells the pattern's faces do
+            not cover take the nearest covered cell, :func:`fill_nearest`); ``None`` keeps the
+            rasterised cells alone.
+
+    Returns:
+        ``(2, 3, R, R)`` float32 (sentinel outside the filled cells).
+
+    Raises:
+        ValueError: the pattern covers no cell.
+    """
+    uv_map, mask = rasterize_uv_map(np.asarray(mesh.panel_uv), np.asarray(mesh.panel_side), np.asarray(mesh.faces),
+                                    np.asarray(positions, np.float64)[np.asarray(mesh.vertex_of_panel)],
+                                    int(resolution))
+    if not mask.any():
+        raise ValueError("rasterize_garment: the garment's pattern covers no UV cell; use a finer pattern "
+                         "mesh or a lower resolution")
+    if region is None:
+        return uv_map
+    return fill_nearest(uv_map, mask, np.asarray(region, bool))
+
+
 def blend_observations(guess: np.ndarray, observed_uv: np.ndarray, observed: np.ndarray,
                        region: np.ndarray, smoothing: int = 200) -> np.ndarray:
     """Move a complete guess onto the observed cells, smoothly (observations win where they exist).
@@ -377,6 +406,7 @@ __all__ = [
     "cell_centers",
     "fill_nearest",
     "from_network_layout",
+    "rasterize_garment",
     "rasterize_uv_map",
     "sample_uv_map",
     "side_to_panel",

@@ -7,7 +7,9 @@
 * :func:`fit_normaliser` and :class:`PriorDataset`: the UV diffusion prior's data (paper Sec. 3.2,
   Eqs. uv_map, uv_mask): the *posed* ground-truth UV map ``U`` and panel mask ``M`` of each sample
   (in the world frame, after its view rotation, or in the body frame, before it:
-  ``dmap.geometry.frames``), normalised per category and laid out ``(4, R, 2R)``.
+  ``dmap.geometry.frames``), normalised per category and laid out ``(4, R, 2R)``; or, for a
+  residual prior, ``U`` minus the sample's rest garment skinned to its body
+  (:func:`skinned_rest_maps`, body frame).
 * :func:`select_samples` / :func:`data_record`: the list of sample files a run trains on (frozen in
   the run folder so that a resumed run sees the same data while ``dmap-synth`` keeps adding files)
   and its provenance record for the bundle manifest.
@@ -41,6 +43,8 @@ __all__ = [
     "isp_label_names",
     "isp_garments",
     "uv_maps",
+    "skinned_rest_maps",
+    "residual_maps",
     "fit_normaliser",
     "PriorDataset",
     "FileDataset",
@@ -315,14 +319,57 @@ def uv_maps(dataset: Sequence[Any], resolution: int, rest: bool = False, progres
     return np.stack(maps), np.stack(masks), np.asarray(cats, np.int64)
 
 
+def skinned_rest_maps(dataset: Sequence[Any], resolution: int, masks: np.ndarray, k: int = 8,
+                      smoothing: int = 50, progress: bool = False) -> np.ndarray:
+    """Each sample's rest garment skinned to its own body, as UV maps in the body frame.
+
+    What a residual prior subtracts (``prior.target=residual``): the simulated rest garment
+    (``rest_vertices``) posed by linear-blend skinning of the sample's body
+    (:func:`dmap.geometry.skinning.skin_rest_garment_local`, weights as the ``isp_skinning``
+    baseline), rasterised on the garment's own pattern and filled on ``masks``.
+
+    Args:
+        dataset: ``SyntheticSample`` sequence.
+        resolution: ``R``.
+        masks: ``(N, 2, R, R)`` bool, the cells each map must fill (the posed maps' masks).
+        k, smoothing: skinning weights (:func:`dmap.geometry.skinning.garment_skinning_weights`).
+        progress: show a tqdm bar.
+
+    Returns:
+        ``(N, 2, 3, R, R)`` float32 metres (sentinel outside ``masks``).
+    """
+    from dmap.geometry.skinning import skin_rest_garment_local
+    from dmap.geometry.uvmap import rasterize_garment
+    from dmap.types import GarmentMeshData
+
+    out = []
+    for s, m in zip(_progress(dataset, len(dataset), "skinned rest maps", progress), masks):
+        g = s.garment
+        mesh = GarmentMeshData(s.category, np.asarray(s.rest_vertices, np.float32), g.panel_uv,
+                               np.asarray(g.panel_side).astype(np.int64), g.faces, g.vertex_of_panel)
+        posed = skin_rest_garment_local(mesh, s.body_params, k=k, smoothing=smoothing)
+        out.append(rasterize_garment(mesh, posed, resolution, m))
+    r = int(resolution)
+    return np.stack(out).astype(np.float32) if out else np.zeros((0, 2, 3, r, r), np.float32)
+
+
+def residual_maps(maps: np.ndarray, masks: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """``maps - base`` inside ``masks``, the sentinel outside (``(N, 2, 3, R, R)`` float32)."""
+    from dmap.geometry.uvmap import SENTINEL
+
+    inside = np.asarray(masks, bool)[:, :, None]
+    return np.where(inside, np.asarray(maps, np.float32) - np.asarray(base, np.float32), SENTINEL).astype(np.float32)
+
+
 def fit_normaliser(dataset: Sequence[Any], uv_resolution: int = 64,
-                   maps: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Any:
+                   maps: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, margin: float = 1.05) -> Any:
     """Fits the prior's per-category :class:`~dmap.diffusion.guidance.UVNormaliser` on posed maps.
 
     Args:
         dataset: ``SyntheticSample`` sequence (ignored when ``maps`` is given).
         uv_resolution: ``R``.
         maps: precomputed :func:`uv_maps` output, to rasterise only once.
+        margin: the scale's safety factor (``UVNormaliser.fit``).
 
     Returns:
         The normaliser (``K = len(CATEGORIES)`` rows; categories without data get pooled values).
@@ -332,7 +379,7 @@ def fit_normaliser(dataset: Sequence[Any], uv_resolution: int = 64,
     uv, m, c = maps if maps is not None else uv_maps(dataset, uv_resolution)
     if len(uv) == 0:
         raise InputError("fit_normaliser: no samples")
-    return UVNormaliser.fit(list(uv), list(m), [int(x) for x in c], num_categories=len(CATEGORIES))
+    return UVNormaliser.fit(list(uv), list(m), [int(x) for x in c], num_categories=len(CATEGORIES), margin=margin)
 
 
 class PriorDataset:

@@ -131,16 +131,24 @@ def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
     _one_line(exc)
 
 
-@pytest.mark.parametrize("which", ["world", "body"])
-def test_skinned_rest_start_stays_near_the_skinned_rest_garment(registry, bundle, body_frame_bundle, which):
+@pytest.fixture(scope="module")
+def residual_bundle(tmp_path_factory):
+    """A tiny bundle whose prior models U minus the skinned rest garment (target=residual)."""
+    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-res", tmp_path_factory.mktemp("disp_r"),
+                             R, isp_steps=60, frame="body", target="residual")
+
+
+@pytest.mark.parametrize("which", ["world", "body", "residual"])
+def test_skinned_rest_start_stays_near_the_skinned_rest_garment(registry, bundle, body_frame_bundle,
+                                                                residual_bundle, which):
     """start=skinned_rest: SDEdit from G_rest skinned to the body and moved onto U~. With a tiny
-    strength the result stays at that guess (in the world frame also for a body-frame prior);
-    from noise it does not."""
+    strength the result stays at that guess (in the world frame also for a body-frame prior, and
+    for a residual prior, whose zero residual is that guess); from noise it does not."""
     from dmap.geometry.uvmap import blend_observations
     from dmap.io import load_input
     from dmap_plugins.disp import _skinned_rest_map
 
-    weights = bundle if which == "world" else body_frame_bundle
+    weights = {"world": bundle, "body": body_frame_bundle, "residual": residual_bundle}[which]
     inp = load_input(FIXTURE / "skirt" / "000000.npz")
     errors = {}
     for start in ("skinned_rest", "noise"):
@@ -154,7 +162,45 @@ def test_skinned_rest_start_stays_near_the_skinned_rest_garment(registry, bundle
         errors[start] = float(np.median(np.linalg.norm(posed.uv_map - guess, axis=1)[inside]))
         if start == "skinned_rest":
             assert "skinned_rest" in pipeline.stages["garment_prior"].timings
-    assert errors["skinned_rest"] < 0.15 * errors["noise"], errors  # measured 3.4 vs 38 cm (world)
+    # measured 3.4 vs 38 cm (world). The tiny residual prior is fitted on 4 fixture residuals of
+    # 1.5-4 cm, far below those against the 60-step ISP's G_rest, which the sampler's clipping of
+    # x0_hat to the normaliser's range cuts (5.3 vs 8.0 cm): only the order is asserted there.
+    ratio = 0.8 if which == "residual" else 0.15
+    assert errors["skinned_rest"] < ratio * errors["noise"], errors
+
+
+def test_residual_prior_returns_positions_and_checks_its_metadata(registry, residual_bundle, tmp_path):
+    """A residual prior adds the skinned G_rest back: with keep_observed the observed cells of U^
+    are U~ itself (a missing or mis-framed base would leave them off by the skinned garment)."""
+    import json
+
+    from dmap.io import load_input
+    from dmap_plugins.disp import load_disp_weights
+
+    assert load_disp_weights(str(residual_bundle)).target == "residual"
+    inp = load_input(FIXTURE / "trousers" / "000000.npz")
+    pipeline = _pipeline(registry, _fast_config(residual_bundle, keep_observed=True))
+    result = pipeline.run(inp)
+    partial, posed = result.observations.partial_uv, result.prior.posed
+    seen = np.asarray(partial.mask) & posed.uv_mask
+    assert seen.sum() > 50 and np.isfinite(posed.mesh.vertices).all()
+    got = np.moveaxis(posed.uv_map, 1, -1)[seen]
+    want = np.moveaxis(np.asarray(partial.positions), 1, -1)[seen]
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    assert "skinned_rest" in pipeline.stages["garment_prior"].timings
+    # a residual prior whose metadata lacks the skinning settings: refused in one line
+    from dmap.weights import MANIFEST, write_bundle
+
+    cfg = json.loads((residual_bundle / "prior" / "config.json").read_text())
+    cfg["metadata"].pop("skinning")
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    files = {str(p.relative_to(residual_bundle)): p for p in residual_bundle.rglob("*")
+             if p.is_file() and p.name != MANIFEST}
+    files["prior/config.json"] = tmp_path / "config.json"
+    broken = write_bundle(tmp_path / "broken", files, {"name": "broken", "data": "tests/fixtures/synth"})
+    with pytest.raises(ModelFileError, match="skinning") as exc:
+        load_disp_weights(str(broken))
+    _one_line(exc)
 
 
 def test_anchored_isp_places_the_rest_garment_on_the_body(tmp_path_factory):
