@@ -115,6 +115,39 @@ def test_prior_run_and_resume(runs, tmp_path, capsys):
     assert json.loads((prior / "checkpoint" / "state.json").read_text())["step"] == 3
 
 
+def test_residual_prior_run(tmp_path, capsys):
+    """prior.target=residual trains on U minus the skinned rest garments: cached, recorded, kept on resume."""
+    from dmap.train.data import residual_maps, select_samples, skinned_rest_maps, uv_maps
+
+    out = tmp_path / "res"
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=2", "prior.target=residual",
+                       *TINY_PRIOR], capsys)
+    assert code == 0, err
+    meta = json.loads((out / "checkpoint" / "config.json").read_text())["metadata"]
+    assert meta["target"] == "residual" and meta["frame"] == "body"
+    assert meta["skinning"] == {"k": 8, "smoothing": 50}
+    # the normaliser was fitted on the residuals (a few cm), not on the positions (about a metre)
+    samples = select_samples(FIXTURE, split="all").dataset()
+    uv, masks, cats = uv_maps(samples, 16, frame="body")
+    cached = np.load(out / "skinned_rest.npz")["maps"]
+    np.testing.assert_allclose(cached, skinned_rest_maps(samples, 16, masks), atol=1e-6)
+    res = residual_maps(uv, masks, cached)
+    norm = meta["normaliser"]
+    for c in set(cats.tolist()):
+        cells = res[cats == c].transpose(0, 1, 3, 4, 2)[masks[cats == c]]
+        positions = uv[cats == c].transpose(0, 1, 3, 4, 2)[masks[cats == c]]
+        assert norm["scale"][c] < 0.5 * np.abs(positions).max()
+        encoded = np.abs(cells - np.asarray(norm["centre"][c])) / norm["scale"][c]
+        assert encoded.max() == pytest.approx(1 / 1.5, rel=1e-4)  # the wider margin of a residual prior
+    # resumed as a position prior: refused in one line; resumed as it was: continues
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", *TINY_PRIOR], capsys)
+    assert code == 2 and "prior.target=residual" in err and len(err.strip().splitlines()) == 1, err
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", "prior.target=residual",
+                       *TINY_PRIOR], capsys)
+    assert code == 0, err
+    assert steps_logged(out / "loss.jsonl") == [1, 2, 3]
+
+
 def test_resume_false_starts_afresh(runs, tmp_path, capsys):
     isp = tmp_path / "isp"
     shutil.copytree(runs[0], isp)
@@ -175,6 +208,8 @@ def test_bundle_with_isp_only(runs, tmp_path, capsys):
     (["task=prior", f"data.root={FIXTURE}", "data.uv_resolution=20"], "divisible by 8"),
     (["task=bundle"], "bundle.isp_run"),
     (["task=prior", f"data.root={FIXTURE}", "prior.frame=camera"], "prior.frame must be world or body"),
+    (["task=prior", f"data.root={FIXTURE}", "prior.target=offsets"], "prior.target must be one of position, residual"),
+    (["task=prior", f"data.root={FIXTURE}", "prior.target=residual", "prior.frame=world"], "needs prior.frame=body"),
     (["task=isp", f"data.root={FIXTURE}", "isp.atlas_jitter=1.5"], "isp.atlas_jitter must be in [0, 1]"),
     (["task=isp", f"data.root={FIXTURE}", "isp.rest_anchor=pelvis"], "rest_anchor must be 'none' or 'joint'"),
     (["task=isp", f"data.root={FIXTURE}", "isp.init_from=/nonexistent/isp.safetensors"], "isp.init_from"),
