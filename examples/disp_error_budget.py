@@ -16,7 +16,9 @@ For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in 
   DISP garment does not read these positions, but the ISP baseline and the refinement do.
 * **UV prior**: the single-step reconstruction ``x0_hat`` of the true map noised to
   t = 50, 200, 500 and 800: the position error (cm, mean over the true mask) and the accuracy of the
-  mask channel, i.e. how well the prior denoises garments at each noise level.
+  mask channel, i.e. how well the prior denoises garments at each noise level. A residual prior
+  (``prior.target=residual``) is given its own target, U minus the sample's simulated rest garment
+  skinned to its body, so the error is in centimetres of position either way.
 
 Prints one line per sample and the medians; ``--json`` writes the numbers.
 """
@@ -57,6 +59,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     from dmap.geometry.uvmap import fill_nearest
     from dmap.isp.fit import panel_iou
     from dmap.metrics import chamfer_distance_cm, median_dihedral_deg, normal_consistency
+    from dmap.train.data import residual_maps, skinned_rest_maps
     from dmap.types import CATEGORIES, PosedGarment
     from dmap_plugins.disp import DISPConfig, DISPPrior
 
@@ -87,7 +90,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
                         "true_dihedral_deg": median_dihedral_deg(true_rest)},
                "prior": {}}
         c = CATEGORIES.index(s.category)
-        x0 = w.normaliser.encode(s.uv_map(R, frame=w.frame)[0], M, c)[None]  # the prior's own frame
+        target = s.uv_map(R, frame=w.frame)[0]  # the prior's own frame
+        if w.target == "residual":  # ... and its own target: U minus the simulated rest garment skinned
+            target = residual_maps(target[None], M[None], skinned_rest_maps(
+                [s], R, M[None], k=w.skinning["k"], smoothing=w.skinning["smoothing"]))[0]
+        x0 = w.normaliser.encode(target, M, c)[None]
         inside = x0[0, 3] > 0
         for t in TIMESTEPS:
             ab = w.schedule.alpha_bar(t).float()

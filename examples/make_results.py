@@ -39,6 +39,11 @@ CONFIGS = [
     ("DISP prior started from the nearest fill, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=nearest_fill",
       "garment_prior.strength=0.3", "garment_prior.keep_observed=true"]),
+    ("DISP prior started from the skinned ISP rest garment (experiment=disp_from_skinned), front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_skinned"]),
+    ("DISP prior started from the skinned ISP rest garment, back half removed",
+     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
+      "garment_prior.strength=0.05", "garment_prior.keep_observed=true"]),
 ]
 
 
