@@ -114,7 +114,9 @@ class DISPConfig:
             ``dmap.geometry.uvmap.blend_observations``). Not in the paper, which starts from noise.
         strength: fraction of the schedule run from the ``"nearest_fill"`` or ``"skinned_rest"``
             start.
-        skin_k, skin_smoothing: skinning of the ``"skinned_rest"`` start (as ``isp_skinning``).
+        skin_k, skin_smoothing: skinning of the ``"skinned_rest"`` start (as ``isp_skinning``). A
+            residual prior skins with the settings it was trained with instead, and its
+            ``"skinned_rest"`` start is the zero residual.
         keep_observed: replace ``U^`` by ``U~`` on the observed cells after sampling (data
             consistency, not in the paper; default off).
         seed: seed of the sampler's noise.
@@ -471,7 +473,9 @@ class DISPPrior:
             partial: ``PartialUVMap``: U~ ``(2, 3, R, R)`` metres and M~ ``(2, R, R)`` bool.
             category: garment category.
             body: the body estimate: a prior trained in the body frame (``DISPWeights.frame``)
-                completes ``U~`` in the frame of this body (``dmap.geometry.frames.body_frame``).
+                completes ``U~`` in the frame of this body (``dmap.geometry.frames.body_frame``);
+                a residual prior (``DISPWeights.target``) completes ``U~`` minus G_rest skinned to
+                this body with the bundle's skinning settings, and adds that garment back.
 
         Returns:
             ``PriorResult``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
