@@ -1,6 +1,6 @@
 """Write ``docs/results.md``: every evaluated configuration on a synthetic test split, one command.
 
-Run ``python examples/make_results.py --data data/synth --split test [--per-category 20]``.
+Run ``python examples/make_results.py --data data/synth --split test [--per-category 20] [--jobs 2]``.
 Each configuration below is evaluated with ``dmap-evaluate`` (same configs as
 ``dmap-reconstruct``); configurations whose weights are not shipped yet are listed as skipped.
 """
@@ -8,10 +8,11 @@ Each configuration below is evaluated with ``dmap-evaluate`` (same configs as
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import subprocess
 import sys
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from datetime import date
 from pathlib import Path
 
@@ -53,26 +54,30 @@ def main() -> None:
     parser.add_argument("--split", default="test")
     parser.add_argument("--per-category", type=int, default=0)
     parser.add_argument("--out", default=str(REPO / "docs" / "results.md"))
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="rows evaluated at once (each with one torch thread when > 1)")
     args = parser.parse_args()
     exe = str(Path(sys.executable).parent / "dmap-evaluate")
-    sections = []
-    for title, overrides in CONFIGS:
+
+    def evaluate(row: tuple[str, list[str]]) -> str:
+        title, overrides = row
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [exe, "--data", args.data, "--split", args.split, "--out", tmp, "--title", title]
             if args.per_category:
                 cmd += ["--per-category", str(args.per_category)]
-            run = subprocess.run(cmd + ["--", *overrides], capture_output=True, text=True)
+            env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
+            run = subprocess.run(cmd + ["--", *overrides], capture_output=True, text=True, env=env)
             if run.returncode != 0:
                 reason = (run.stderr.strip().splitlines() or ["failed"])[-1]
-                sections.append(f"### {title}\n\nSkipped: `{reason}`\n")
                 print(f"skipped: {title}: {reason}", file=sys.stderr)
-                continue
+                return f"### {title}\n\nSkipped: `{reason}`\n"
             md = (Path(tmp) / "results.md").read_text()
-            data = json.loads((Path(tmp) / "results.json").read_text())
-            command = "dmap-evaluate --data DATA --split " + args.split + (" -- " + " ".join(overrides) if overrides else "")
-            sections.append(md + f"\n`{command}`\n")
-            print(md)
-            del data
+        command = "dmap-evaluate --data DATA --split " + args.split + (" -- " + " ".join(overrides) if overrides else "")
+        print(md, flush=True)
+        return md + f"\n`{command}`\n"
+
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # rows keep their order
+        sections = list(pool.map(evaluate, CONFIGS))
     per_category = f" --per-category {args.per_category}" if args.per_category else ""
     header = f"""# Results
 
