@@ -8,7 +8,7 @@ from dmap.hookspecs import hookimpl
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 SCHEME = "builtin://"
-DEFAULT_WEIGHTS = SCHEME + "weights/disp-v3"  # the bundle the torch plugins use unless configured
+DEFAULT_WEIGHTS = SCHEME + "weights/disp-v4"  # the bundle the torch plugins use unless configured
 
 
 @hookimpl

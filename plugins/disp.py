@@ -61,8 +61,8 @@ class DISPConfig:
     """Settings of the DISP prior.
 
     Attributes:
-        weights: the weight bundle: a folder or an asset URI (``builtin://weights/disp-v3`` is
-            resolved to ``plugins/assets/weights/disp-v3`` by the assets plugin).
+        weights: the weight bundle: a folder or an asset URI (``builtin://weights/disp-v4`` is
+            resolved to ``plugins/assets/weights/disp-v4`` by the assets plugin).
         uv_resolution: ``R`` the inputs must have; must equal the bundle's. 0 accepts the bundle's.
         iterations: Adam iterations of the Eq. (z) latent fit.
         lr: Adam learning rate of the latent fit.
