@@ -86,7 +86,9 @@ class DISPConfig:
             worse: with a constant rho and eta = 0 it did not converge (4 validation garments,
             both views, 25 DDIM steps: 13.9 cm at the automatic rho, 9.0 cm at rho = 3, against
             3.8 cm Jacobian-free); with the current defaults it gives 2.26 cm against 1.59 cm on
-            the 4 test garments of docs/benchmarks.md (``benchmarks/disp_prior.py --per-category 1``).
+            the 4 test garments of docs/benchmarks.md (``benchmarks/disp_prior.py --per-category 1``);
+            with the residual prior of disp-v4 the two are close there (0.97 vs 0.90 cm, exact
+            1.4 times slower).
         rho: guidance step size; 0 = automatic (``dmap.diffusion.guidance.default_rho``:
             ``2.5 |M~| / steps``).
         rho_schedule: ``"constant"`` (the paper) or ``"sqrt_alpha_bar"`` (``rho`` scaled by
