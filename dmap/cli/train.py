@@ -116,7 +116,7 @@ class PriorSettings:
 
     ``frame`` is where the prior sees the garments (``dmap.geometry.frames``): ``body`` (default:
     before the view rotation, so every training garment faces the same way) or ``world`` (as the
-    images see them; the shipped ``disp-v1`` prior). It is stored in the checkpoint's metadata;
+    images see them; the priors of ``disp-v1`` and ``disp-v3``). It is stored in the checkpoint's metadata;
     a resumed run keeps the frame it was started with.
 
     ``target`` is what the prior models: ``position`` (the paper: the posed UV map ``U`` itself)
@@ -680,6 +680,11 @@ def run_prior(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
         if trained_target != s.prior.target:
             raise ConfigError(f"the prior run {out} models the {trained_target}; resume it with "
                               f"prior.target={trained_target} or train into a new out_dir")
+        trained_skin = meta.get("skinning") or {}
+        if trained_target == "residual" and trained_skin != {"k": s.prior.skin_k, "smoothing": s.prior.skin_smoothing}:
+            raise ConfigError(f"the prior run {out} was trained with other skinning weights; resume it with "
+                              f"prior.skin_k={trained_skin.get('k')} prior.skin_smoothing={trained_skin.get('smoothing')} "
+                              "or train into a new out_dir")
         if "normaliser" in meta:
             normaliser = UVNormaliser.from_dict(meta["normaliser"])
     maps = uv_maps(samples.dataset(), r, progress=s.progress, frame=s.prior.frame)

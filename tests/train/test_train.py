@@ -143,6 +143,9 @@ def test_residual_prior_run(tmp_path, capsys):
     code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", *TINY_PRIOR], capsys)
     assert code == 2 and "prior.target=residual" in err and len(err.strip().splitlines()) == 1, err
     code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", "prior.target=residual",
+                       "prior.skin_k=4", *TINY_PRIOR], capsys)
+    assert code == 2 and "prior.skin_k=8 prior.skin_smoothing=50" in err and len(err.strip().splitlines()) == 1, err
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", "prior.target=residual",
                        *TINY_PRIOR], capsys)
     assert code == 0, err
     assert steps_logged(out / "loss.jsonl") == [1, 2, 3]
