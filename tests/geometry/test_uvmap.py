@@ -193,3 +193,25 @@ def test_blend_observations_is_exact_on_observed_cells_and_smooth_between():
     # nothing observed: the guess itself inside the region
     alone = blend_observations(guess, observed_uv, np.zeros_like(observed), region)
     np.testing.assert_array_equal(alone[:, :, region[0]], guess[:, :, region[0]])
+
+
+def test_rasterize_garment_reads_welded_positions_and_fills_a_region():
+    """rasterize_garment: a mesh's pattern with positions per welded vertex, filled on a region."""
+    from types import SimpleNamespace
+
+    from dmap.geometry.uvmap import rasterize_garment
+
+    panel_uv, side, faces, pos = two_panel_square()
+    welded = np.array([0, 1, 2, 3, 0, 1, 2, 3])  # back corners share the front's mesh vertices
+    mesh = SimpleNamespace(panel_uv=panel_uv, panel_side=side, faces=faces, vertex_of_panel=welded)
+    positions = pos[:4]
+    uv_map = rasterize_garment(mesh, positions, 8)
+    ref, mask = rasterize_uv_map(panel_uv, side, faces, positions[welded], 8)
+    np.testing.assert_array_equal(uv_map, ref)
+    region = np.ones((2, 8, 8), bool)
+    filled = rasterize_garment(mesh, positions, 8, region)
+    assert not (filled == SENTINEL).all(axis=1).any()  # every cell of the region has a position
+    np.testing.assert_array_equal(np.where(mask[:, None], filled, 0), np.where(mask[:, None], ref, 0))
+    tiny = SimpleNamespace(panel_uv=panel_uv * 0.01, panel_side=side, faces=faces, vertex_of_panel=welded)
+    with pytest.raises(ValueError, match="covers no UV cell"):
+        rasterize_garment(tiny, positions, 8)
