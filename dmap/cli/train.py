@@ -632,7 +632,7 @@ def _skinned_rest_cache(s: TrainSettings, out: Path, samples: Any, masks: Any) -
     """The skinned rest maps of a residual prior's samples, computed once per run folder.
 
     Stored in ``<out_dir>/skinned_rest.npz`` with the sample list's sha256, ``R`` and the skinning
-    settings; recomputed (about 0.5 s per sample) when any of them differs.
+    settings; recomputed when any of them differs (about 2 minutes for 877 samples).
     """
     import numpy as np
 
