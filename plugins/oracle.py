@@ -64,13 +64,10 @@ def true_rest_garment(truth, resolution: int):
         ``RestGarment(z = zeros(1), M = the true panel mask (2, R, R), G_rest = the simulated rest
         garment)``; no latent code exists for it.
     """
-    from dmap.types import GarmentMeshData, RestGarment
+    from dmap.types import RestGarment
 
-    g = truth.garment
     _, mask = truth.uv_map(resolution, rest=True)
-    mesh = GarmentMeshData(g.category, np.asarray(truth.rest_vertices, np.float32).copy(), g.panel_uv,
-                           np.asarray(g.panel_side).astype(np.int64), g.faces, g.vertex_of_panel)
-    return RestGarment(np.zeros(1, np.float32), np.asarray(mask, bool).copy(), mesh)
+    return RestGarment(np.zeros(1, np.float32), np.asarray(mask, bool).copy(), truth.garment_mesh(truth.rest_vertices))
 
 
 class _OracleBase:
@@ -192,12 +189,10 @@ class OracleGarmentPrior(_OracleBase):
         self.resolution = int(cfg.uv_resolution)
 
     def fit(self, partial, category, body):
-        from dmap.types import GarmentMeshData, PosedGarment, PriorResult
+        from dmap.types import PosedGarment, PriorResult
 
         t = self.truth
-        g = t.garment
-        posed_mesh = GarmentMeshData(g.category, t.garment_vertices.copy(), g.panel_uv,
-                                     g.panel_side.astype(np.int64), g.faces, g.vertex_of_panel)
+        posed_mesh = t.garment_mesh(t.garment_vertices)
         uv_map, uv_mask = t.uv_map(self.resolution)
         return PriorResult(true_rest_garment(t, self.resolution), PosedGarment(posed_mesh, uv_map, uv_mask))
 

@@ -166,6 +166,18 @@ class SyntheticSample:
         """``(V, 3)`` posed garment after the view rotation: the ground truth G."""
         return self._rotate(self.posed_vertices)
 
+    def garment_mesh(self, vertices: np.ndarray) -> Any:
+        """The garment's topology with ``vertices`` (e.g. ``rest_vertices``, ``garment_vertices``).
+
+        Returns:
+            ``dmap.types.GarmentMeshData`` (float32 copy of ``vertices``, int64 panel sides).
+        """
+        from dmap.types import GarmentMeshData
+
+        g = self.garment
+        return GarmentMeshData(g.category, np.array(vertices, np.float32), g.panel_uv,
+                               np.asarray(g.panel_side).astype(np.int64), g.faces, g.vertex_of_panel)
+
     @cached_property
     def camera(self) -> Any:
         from dmap.geometry.camera import frame_garment

@@ -340,13 +340,10 @@ def skinned_rest_maps(dataset: Sequence[Any], resolution: int, masks: np.ndarray
     """
     from dmap.geometry.skinning import skin_rest_garment_local
     from dmap.geometry.uvmap import rasterize_garment
-    from dmap.types import GarmentMeshData
 
     out = []
     for s, m in zip(_progress(dataset, len(dataset), "skinned rest maps", progress), masks):
-        g = s.garment
-        mesh = GarmentMeshData(s.category, np.asarray(s.rest_vertices, np.float32), g.panel_uv,
-                               np.asarray(g.panel_side).astype(np.int64), g.faces, g.vertex_of_panel)
+        mesh = s.garment_mesh(s.rest_vertices)
         posed = skin_rest_garment_local(mesh, s.body_params, k=k, smoothing=smoothing)
         out.append(rasterize_garment(mesh, posed, resolution, m))
     r = int(resolution)
