@@ -25,8 +25,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from dmap.errors import ConfigError, InputError
 from dmap.hookspecs import hookimpl
 from dmap_plugins.assets import DEFAULT_WEIGHTS
