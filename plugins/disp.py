@@ -511,21 +511,18 @@ class DISPPrior:
         start = str(_get(cfg, "start"))
         region = panel_mask | partial_mask
         initial_uv = base = None
+        # the skinned G_rest, built directly in the prior's frame (the body's own one, or the world)
         if w.target == "residual":  # the prior models U minus G_rest skinned with its own weights
-            base = _skinned_rest_map(rest_mesh, body, region, partial.resolution,
-                                     int(w.skinning["k"]), int(w.skinning["smoothing"]))
+            base = _skinned_rest_map(rest_mesh, body, region, partial.resolution, int(w.skinning["k"]),
+                                     int(w.skinning["smoothing"]), local=frame is not None)
         elif start == "skinned_rest":
-            initial_uv = _skinned_rest_map(rest_mesh, body, region, partial.resolution,
-                                           int(_get(cfg, "skin_k")), int(_get(cfg, "skin_smoothing")))
+            initial_uv = _skinned_rest_map(rest_mesh, body, region, partial.resolution, int(_get(cfg, "skin_k")),
+                                           int(_get(cfg, "skin_smoothing")), local=frame is not None)
         if base is not None or initial_uv is not None:
             timings["skinned_rest"] = time.perf_counter() - t0
             t0 = time.perf_counter()
         if frame is not None:
             partial_uv = frame.uv_to_local(partial_uv, partial_mask)
-            if initial_uv is not None:
-                initial_uv = frame.uv_to_local(initial_uv, region)
-            if base is not None:
-                base = frame.uv_to_local(base, region)
         if base is not None:
             partial_uv = np.where(partial_mask[:, None], partial_uv - base, partial_uv)
             if start == "skinned_rest":  # the skinned rest garment itself: a zero residual
@@ -565,14 +562,20 @@ class DISPPrior:
         return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
 
 
-def _skinned_rest_map(rest_mesh, body, region, resolution: int, k: int, smoothing: int):
-    """G_rest skinned to ``body`` as a UV map valid on every cell of ``region`` (world frame)."""
-    from dmap.geometry.skinning import skin_rest_garment
+def _skinned_rest_map(rest_mesh, body, region, resolution: int, k: int, smoothing: int, local: bool = False):
+    """G_rest skinned to ``body`` as a UV map valid on every cell of ``region``.
+
+    In the world frame, or with ``local`` in the body's own frame (that of ``body_frame(body)``).
+    """
+    from dmap.geometry.skinning import skin_rest_garment, skin_rest_garment_local
     from dmap.geometry.uvmap import rasterize_garment
 
+    if local:
+        posed = skin_rest_garment_local(rest_mesh, getattr(body, "params", None), k=k, smoothing=smoothing)
+    else:
+        posed = skin_rest_garment(rest_mesh, body, k=k, smoothing=smoothing)
     try:
-        return rasterize_garment(rest_mesh, skin_rest_garment(rest_mesh, body, k=k, smoothing=smoothing),
-                                 int(resolution), region)
+        return rasterize_garment(rest_mesh, posed, int(resolution), region)
     except ValueError as exc:
         raise NumericalError(f"DISP: {exc}; raise garment_prior.grid_resolution") from None
 
