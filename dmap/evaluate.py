@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-METRICS = ("chamfer_cm", "iou", "normal_consistency")
+METRICS = ("chamfer_cm", "chamfer_points_cm", "iou", "normal_consistency")
 
 
 @dataclass(frozen=True)
@@ -128,7 +128,8 @@ def summarise(results: Sequence[SampleResult]) -> dict[str, dict[str, float]]:
     groups["all"] = list(results)
     table = {}
     for cat, rs in groups.items():
-        row = {m: float(statistics.median(r.metrics[m] for r in rs)) for m in METRICS}
+        row = {m: float(statistics.median(r.metrics[m] for r in rs)) for m in METRICS
+               if all(m in r.metrics for r in rs)}
         row["n"] = len(rs)
         row["seconds"] = float(statistics.median(r.seconds for r in rs))
         table[cat] = row
@@ -136,12 +137,15 @@ def summarise(results: Sequence[SampleResult]) -> dict[str, dict[str, float]]:
 
 
 def markdown_table(table: dict[str, dict[str, float]], title: str) -> str:
-    """The summary as a Markdown table (CD in cm, IoU in %, NC)."""
-    lines = [f"### {title}", "", "| category | n | CD (cm) | IoU (%) | NC | s/sample |", "|---|---|---|---|---|---|"]
+    """The summary as a Markdown table (CD point-to-surface and, if measured, point-to-point in cm, IoU in %, NC)."""
+    points = all("chamfer_points_cm" in r for r in table.values())
+    head = "| category | n | CD (cm) | " + ("CD pts (cm) | " if points else "") + "IoU (%) | NC | s/sample |"
+    lines = [f"### {title}", "", head, "|---" * head.count(" | ") + "|---|"]
     order = [c for c in ("skirt", "trousers", "shirt", "open_shirt") if c in table] + ["all"]
     for cat in order:
         r = table[cat]
-        lines.append(f"| {cat} | {r['n']} | {r['chamfer_cm']:.2f} | {100 * r['iou']:.2f} | "
+        pts = f"{r['chamfer_points_cm']:.2f} | " if points else ""
+        lines.append(f"| {cat} | {r['n']} | {r['chamfer_cm']:.2f} | {pts}{100 * r['iou']:.2f} | "
                      f"{r['normal_consistency']:.3f} | {r['seconds']:.1f} |")
     return "\n".join(lines) + "\n"
 

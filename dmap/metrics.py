@@ -3,18 +3,26 @@
 Conventions, fixed here for every number the project reports:
 
 * **Chamfer distance (CD)**, :func:`chamfer_distance_cm`: each mesh is sampled with ``num_samples``
-  points uniformly by area, using its own ``numpy.random.default_rng(seed)`` (so a mesh compared with
-  itself gives exactly 0, and results are reproducible). Point clouds are used as given. The CD is
-  the *symmetric mean of Euclidean (L2, not squared) nearest-neighbour distances*,
-  ``0.5 * (mean_a min_b |a - b| + mean_b min_a |a - b|)``, reported in **centimetres** (inputs are
-  metres). ``squared=True`` gives ``0.5 * (mean d^2 + mean d^2)`` in cm^2 instead.
-  Sampling sets a floor for two *different* meshes of the same surface: with ``N`` samples on area
-  ``A`` the nearest sample is on average about ``0.5 * sqrt(A / N)`` away.
+  points uniformly by area, using its own ``numpy.random.default_rng(seed)`` (reproducible). By
+  default (``target="surface"``) every sample of one mesh is compared with the *surface* of the
+  other: its distance to the closest point on any triangle (``trimesh.proximity.closest_point``).
+  The CD is the *symmetric mean of Euclidean (L2, not squared) distances*,
+  ``0.5 * (mean_a d(a, B) + mean_b d(b, A))``, reported in **centimetres** (inputs are metres).
+  ``squared=True`` gives ``0.5 * (mean d^2 + mean d^2)`` in cm^2 instead. A point cloud is used as
+  given, and distances *to* it are to its nearest point.
+  ``target="points"`` is the point-to-point estimator of many papers: distances to the nearest
+  *sample* of the other mesh. It has a floor for two different meshes of the same surface (or a
+  mesh and its resampling): with ``N`` samples on area ``A`` the nearest sample is on average
+  about ``0.5 * sqrt(A / N)`` away, 0.3-0.5 cm for the synthetic garments (0.4-1.0 m^2) at
+  ``N = 10,000``. That floor is as large as the accuracies this project measures, so the reported
+  CD is point-to-surface, which is exactly 0 for the same surface however it is triangulated or
+  sampled, and unbiased for small differences.
 * **IoU**, :func:`mask_iou`: ``|pred & gt| / |pred | gt|`` of two boolean masks; 1.0 when both are
   empty.
 * **Normal consistency (NC)**, :func:`normal_consistency`: the same area sampling (with face normals);
-  for every sample of one mesh, the cosine between its normal and the normal of the nearest sample
-  of the other mesh; symmetric mean ``0.5 * (mean_a + mean_b)``. By default the absolute cosine
+  for every sample of one mesh, the cosine between its normal and the normal of the other mesh's
+  triangle closest to it (``target="surface"``, default) or of its nearest sample
+  (``target="points"``); symmetric mean ``0.5 * (mean_a + mean_b)``. By default the absolute cosine
   ``|cos|`` (as in Occupancy Networks, insensitive to face orientation; in [0, 1]); ``signed=True``
   keeps the sign (in [-1, 1]; a surface against its flipped copy gives -1).
 * **Mesh roughness**, :func:`median_dihedral_deg`: the median angle in degrees between the normals
@@ -33,7 +41,9 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-__all__ = ["sample_surface", "chamfer_distance_cm", "mask_iou", "normal_consistency", "median_dihedral_deg"]
+CD_TARGETS = ("surface", "points")
+
+__all__ = ["CD_TARGETS", "closest_on_surface", "sample_surface", "chamfer_distance_cm", "mask_iou", "normal_consistency", "median_dihedral_deg"]
 
 
 def _np(array: Any, name: str) -> np.ndarray:
@@ -122,7 +132,37 @@ def _points(obj: Any, name: str, num_samples: int, seed: int) -> np.ndarray:
     return _check_vertices(_np(obj, name), name)
 
 
-def chamfer_distance_cm(a, b, num_samples: int = 10_000, seed: int = 0, squared: bool = False) -> float:
+def _check_target(target: str) -> None:
+    if target not in CD_TARGETS:
+        raise ValueError(f"target={target!r} is not one of {', '.join(CD_TARGETS)}")
+
+
+def closest_on_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each point to a triangle mesh's surface and the triangle that is closest.
+
+    Args:
+        points: ``(N, 3)``; vertices: ``(V, 3)``; faces: ``(F, 3)`` (same units).
+
+    Returns:
+        ``(distances (N,), triangle index (N,))``.
+    """
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+    _, dist, tri = trimesh.proximity.closest_point(mesh, np.asarray(points, np.float64))
+    return np.asarray(dist, np.float64), np.asarray(tri, np.int64)
+
+
+def _distances(src: np.ndarray, other: Any, other_points: np.ndarray, name: str, target: str) -> np.ndarray:
+    """Distances from ``src`` points to ``other`` (its surface or its points, see ``target``)."""
+    if target == "surface" and _is_mesh(other):
+        v, f = _as_mesh(other, name)
+        return closest_on_surface(src, v, f)[0]
+    return cKDTree(other_points).query(src, k=1)[0]
+
+
+def chamfer_distance_cm(a, b, num_samples: int = 10_000, seed: int = 0, squared: bool = False,
+                        target: str = "surface") -> float:
     """Symmetric Chamfer distance in centimetres (see the module docstring for the convention).
 
     Args:
@@ -132,17 +172,20 @@ def chamfer_distance_cm(a, b, num_samples: int = 10_000, seed: int = 0, squared:
         num_samples: samples per mesh (ignored for point clouds, which are used whole).
         seed: sampling seed (each mesh gets its own generator seeded with it).
         squared: return the mean of squared distances in cm^2 instead of the L2 mean in cm.
+        target: ``"surface"`` (distances to the other mesh's surface) or ``"points"`` (to its
+            nearest sample; biased upwards by the sampling floor, module docstring).
 
     Returns:
         ``0.5 * (mean_a d(a, B) + mean_b d(b, A))`` in cm (or cm^2 with ``squared=True``).
 
     Raises:
-        ValueError: on empty inputs, wrong shapes or NaN/inf.
+        ValueError: on empty inputs, wrong shapes, NaN/inf or an unknown ``target``.
     """
-    pa = _points(a, "a", num_samples, seed) * 100.0
-    pb = _points(b, "b", num_samples, seed) * 100.0
-    d_ab, _ = cKDTree(pb).query(pa, k=1)
-    d_ba, _ = cKDTree(pa).query(pb, k=1)
+    _check_target(target)
+    pa = _points(a, "a", num_samples, seed)
+    pb = _points(b, "b", num_samples, seed)
+    d_ab = _distances(pa, b, pb, "b", target) * 100.0
+    d_ba = _distances(pb, a, pa, "a", target) * 100.0
     if squared:
         return float(0.5 * (np.mean(d_ab**2) + np.mean(d_ba**2)))
     return float(0.5 * (np.mean(d_ab) + np.mean(d_ba)))
@@ -185,7 +228,8 @@ def mask_iou(pred, gt) -> float:
     return float(np.logical_and(p, g).sum() / union)
 
 
-def normal_consistency(mesh_a, mesh_b, num_samples: int = 10_000, seed: int = 0, signed: bool = False) -> float:
+def normal_consistency(mesh_a, mesh_b, num_samples: int = 10_000, seed: int = 0, signed: bool = False,
+                       target: str = "surface") -> float:
     """Symmetric normal consistency between two meshes (see the module docstring).
 
     Args:
@@ -194,22 +238,35 @@ def normal_consistency(mesh_a, mesh_b, num_samples: int = 10_000, seed: int = 0,
         num_samples: samples per mesh.
         seed: sampling seed (each mesh gets its own generator seeded with it).
         signed: keep the sign of the cosine (orientation-aware) instead of ``|cos|``.
+        target: ``"surface"`` (the normal of the other mesh's closest triangle) or ``"points"``
+            (the normal of its nearest sample).
 
     Returns:
-        ``0.5 * (mean_a cos(n_a, n_nearest_b) + mean_b cos(n_b, n_nearest_a))``, ``|cos|`` unless
-        ``signed``.
+        ``0.5 * (mean_a cos(n_a, n_B(a)) + mean_b cos(n_b, n_A(b)))``, ``|cos|`` unless ``signed``.
     """
+    _check_target(target)
     va, fa = _as_mesh(mesh_a, "mesh_a")
     vb, fb = _as_mesh(mesh_b, "mesh_b")
     pa, na = sample_surface(va, fa, num_samples, seed)
     pb, nb = sample_surface(vb, fb, num_samples, seed)
-    _, ia = cKDTree(pb).query(pa, k=1)
-    _, ib = cKDTree(pa).query(pb, k=1)
-    cos_a = np.sum(na * nb[ia], axis=1)
-    cos_b = np.sum(nb * na[ib], axis=1)
+    if target == "surface":
+        cos_a = np.sum(na * _face_normals(vb, fb)[closest_on_surface(pa, vb, fb)[1]], axis=1)
+        cos_b = np.sum(nb * _face_normals(va, fa)[closest_on_surface(pb, va, fa)[1]], axis=1)
+    else:
+        _, ia = cKDTree(pb).query(pa, k=1)
+        _, ib = cKDTree(pa).query(pb, k=1)
+        cos_a = np.sum(na * nb[ia], axis=1)
+        cos_b = np.sum(nb * na[ib], axis=1)
     if not signed:
         cos_a, cos_b = np.abs(cos_a), np.abs(cos_b)
     return float(0.5 * (cos_a.mean() + cos_b.mean()))
+
+
+def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Unit normals of the faces (zero for degenerate ones)."""
+    tri = v[f]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-300)
 
 
 def median_dihedral_deg(mesh: Any) -> float:

@@ -46,16 +46,32 @@ def test_chamfer_concentric_spheres():
 
 def test_chamfer_self_and_resampled():
     mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
-    assert chamfer_distance_cm(mesh, mesh) == 0.0
-    # the same sphere tessellated differently: only the sampling floor 0.5 * sqrt(A / N) ~ 0.53 cm
+    assert chamfer_distance_cm(mesh, mesh) == pytest.approx(0.0, abs=1e-9)
+    assert chamfer_distance_cm(mesh, mesh, target="points") == 0.0
+    # the same sphere tessellated differently: the surface CD sees only the chord error of the
+    # coarser mesh (under 1 mm); the point-to-point CD adds its floor 0.5 * sqrt(A / N) ~ 0.53 cm
     other = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
-    assert chamfer_distance_cm(mesh, other) < 0.7
+    assert chamfer_distance_cm(mesh, other) < 0.1
+    assert 0.4 < chamfer_distance_cm(mesh, other, target="points") < 0.7
+
+
+def test_chamfer_surface_has_no_sampling_floor():
+    # one flat square triangulated twice: exactly the same surface
+    coarse, fine = unit_square(4), unit_square(9)
+    assert chamfer_distance_cm(coarse, fine) == pytest.approx(0.0, abs=1e-9)
+    floor = 0.5 * np.sqrt(1.0 / 10_000) * 100  # cm, area 1 m^2, 10k samples
+    assert chamfer_distance_cm(coarse, fine, target="points") == pytest.approx(floor, rel=0.1)
+    # a point cloud on the other side: distances to it are to its nearest point
+    pts = np.array([[0.5, 0.5, 0.02]])
+    assert chamfer_distance_cm(pts, coarse) > 2.0
+    with pytest.raises(ValueError, match="target"):
+        chamfer_distance_cm(coarse, fine, target="nearest")
 
 
 def test_chamfer_translated_squares_and_inputs():
     v, f = unit_square()
     t = 0.03
-    assert chamfer_distance_cm((v, f), (v + [0, 0, t], f)) == pytest.approx(3.0, abs=1e-9)
+    assert chamfer_distance_cm((v, f), (v + [0, 0, t], f)) == pytest.approx(3.0, abs=1e-6)
     # torch inputs and point clouds
     vt, ft = torch.tensor(v, dtype=torch.float32), torch.tensor(f)
     assert chamfer_distance_cm((vt, ft), (vt + torch.tensor([0, 0, t]), ft)) == pytest.approx(3.0, abs=1e-4)
@@ -106,6 +122,7 @@ def test_normal_consistency_sphere_and_flipped_plane():
     assert normal_consistency(s, s) == pytest.approx(1.0)
     s4 = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
     assert normal_consistency(s, s4) > 0.99
+    assert normal_consistency(s, s4, target="points") > 0.99
     v, f = unit_square()
     flipped = f[:, ::-1]
     assert normal_consistency((v, f), (v, flipped), signed=True) == pytest.approx(-1.0)

@@ -261,7 +261,12 @@ class SyntheticSample:
                           name=f"{self.category}_{self.index:06d}")
 
     def evaluate(self, result: Any) -> dict[str, float]:
-        """Metrics of a reconstruction against this sample (CD in cm, mask IoU, NC)."""
+        """Metrics of a reconstruction against this sample (``dmap.metrics`` conventions).
+
+        ``chamfer_cm`` is the point-to-surface CD in cm, ``chamfer_points_cm`` the point-to-point
+        one (with its sampling floor, for comparison with papers that report it), ``iou`` the
+        silhouette IoU and ``normal_consistency`` the NC.
+        """
         from dmap.metrics import chamfer_distance_cm, mask_iou, normal_consistency
         from dmap.render.observations import render_observations
 
@@ -279,6 +284,7 @@ class SyntheticSample:
         iou = float(np.mean([mask_iou(obs.garment_silhouette[i], gt_sil[i]) for i in views]))
         return {
             "chamfer_cm": chamfer_distance_cm((v, f), gt),
+            "chamfer_points_cm": chamfer_distance_cm((v, f), gt, target="points"),
             "iou": iou,
             "normal_consistency": normal_consistency((v, f), gt),
         }
