@@ -137,7 +137,10 @@ class Pipeline:
             mask_back,
             self.settings.uv_resolution,
         )
-        return PartialUVMap(positions, mask)
+        silhouettes = {"front": np.asarray(mapping.mask_front, bool)}
+        if self.settings.use_back_view:
+            silhouettes["back"] = np.asarray(mapping.mask_back, bool)
+        return PartialUVMap(positions, mask, camera, silhouettes)
 
 
 def _check_finite_vertices(vertices: Any) -> None:

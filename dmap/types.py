@@ -211,10 +211,16 @@ class PartialUVMap:
         positions: U~, ``(2, 3, R, R)`` float, world position (metres) of each observed UV cell;
             panel 0 = front, 1 = back; unobserved cells hold the sentinel -1.
         mask: M~, ``(2, R, R)`` bool, observed cells.
+        camera: the camera the pixels were back-projected with, or ``None``.
+        silhouettes: ``{"front": (H, W) bool, "back": (H, W) bool}``, the garment masks of the
+            views that were back-projected (the back one as the back view sees it), or ``None``.
+            A prior may use them as a free-space constraint (the garment is not outside them).
     """
 
     positions: Array
     mask: Array
+    camera: Any = None
+    silhouettes: Any = None
 
     def __post_init__(self) -> None:
         s: dict[str, int] = {}

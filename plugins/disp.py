@@ -121,6 +121,11 @@ class DISPConfig:
             ``"skinned_rest"`` start is the zero residual.
         keep_observed: replace ``U^`` by ``U~`` on the observed cells after sampling (data
             consistency, not in the paper; default off).
+        silhouette_weight: weight of the free-space term of the guidance (not in the paper; 0 =
+            off): every cell of ``M`` is pulled back inside the garment masks of the observed
+            views (``PartialUVMap.silhouettes``), as hard per metre outside as an observed cell
+            per metre off its target (``dmap.diffusion.guidance.DISPGuidance``,
+            ``dmap.geometry.silhouette.SilhouetteDistance``).
         seed: seed of the sampler's noise.
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
         threads: torch CPU threads (0 = leave torch's setting).
@@ -148,6 +153,7 @@ class DISPConfig:
     skin_k: int = 8
     skin_smoothing: int = 50
     keep_observed: bool = False
+    silhouette_weight: float = 0.0
     seed: int = 0
     device: str = "auto"
     threads: int = 0
@@ -169,7 +175,7 @@ def _check_config(cfg: Any) -> None:
                      ("uv_resolution", 0), ("skin_k", 1), ("skin_smoothing", 0)):
         if int(_get(cfg, key)) < low:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= {low}")
-    for key in ("lr", "lambda_area", "lambda_z", "rho", "eta"):
+    for key in ("lr", "lambda_area", "lambda_z", "rho", "eta", "silhouette_weight"):
         if not float(_get(cfg, key)) >= 0:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= 0")
     if not 0 < float(_get(cfg, "strength")) <= 1:
@@ -528,6 +534,10 @@ class DISPPrior:
             if start == "skinned_rest":  # the skinned rest garment itself: a zero residual
                 initial_uv = np.where(region[:, None], np.zeros_like(base), -1.0).astype(np.float32)
         rho = float(_get(cfg, "rho"))
+        silhouette_weight = float(_get(cfg, "silhouette_weight"))
+        silhouette = None
+        if silhouette_weight > 0:
+            silhouette = _silhouette_distance(partial)
         uv_map, uv_mask, guidance = complete_uv_map(
             w.prior, partial_uv, partial_mask, panel_mask, category, w.normaliser,
             schedule=w.schedule, sampler=str(_get(cfg, "sampler")), steps=int(_get(cfg, "steps")),
@@ -536,7 +546,10 @@ class DISPPrior:
             rho_schedule=str(_get(cfg, "rho_schedule")),
             seed=int(_get(cfg, "seed")), output_mask=str(_get(cfg, "output_mask")),
             start="guess" if start == "skinned_rest" else start, strength=float(_get(cfg, "strength")),
-            initial_uv=initial_uv, keep_observed=bool(_get(cfg, "keep_observed")), return_guidance=True)
+            initial_uv=initial_uv, keep_observed=bool(_get(cfg, "keep_observed")),
+            silhouette=silhouette, silhouette_weight=silhouette_weight, base=base,
+            to_world=None if frame is None else (frame.rotation, np.asarray(frame.translation)),
+            return_guidance=True)
         self.last_guidance = guidance
         uv_map = uv_map.numpy().astype(np.float32)
         uv_mask = uv_mask.numpy().astype(bool)
@@ -560,6 +573,19 @@ class DISPPrior:
         self.timings = timings
 
         return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
+
+
+def _silhouette_distance(partial):
+    """The free-space term's distance images from the partial map's camera and garment masks."""
+    from dmap.geometry.silhouette import SilhouetteDistance
+
+    if getattr(partial, "camera", None) is None or not getattr(partial, "silhouettes", None):
+        raise InputError("garment_prior.silhouette_weight > 0 needs the camera and garment masks with the "
+                         "partial UV map (the pipeline's back-projection provides them); set it to 0")
+    try:
+        return SilhouetteDistance(partial.camera, partial.silhouettes)
+    except ValueError as exc:
+        raise InputError(f"garment_prior.silhouette_weight: {exc}") from None
 
 
 def _skinned_rest_map(rest_mesh, body, region, resolution: int, k: int, smoothing: int, local: bool = False):

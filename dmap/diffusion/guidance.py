@@ -268,6 +268,21 @@ class DISPGuidance:
             ``"sqrt_alpha_bar"`` (``rho * sqrt(alpha_bar_t)``: the correction of ``x_t`` is then
             ``rho * dL/dx0_hat`` in Jacobian-free mode, the same size at every noise level, instead
             of growing as ``1 / sqrt(alpha_bar_t)``, about 160x at ``t = T``; not in the paper).
+        silhouette: a :class:`~dmap.geometry.silhouette.SilhouetteDistance` of the views' garment
+            masks, or ``None``. With ``silhouette_weight > 0`` the loss gains a free-space term
+            (not in the paper): ``silhouette_weight * sum_c (d_sil(X_c) / scale)^2 / |M~|`` over
+            the cells ``c`` of ``silhouette_cells``, ``X_c`` the cell's world position decoded from
+            ``x0_hat``, ``d_sil`` its distance outside the silhouettes in metres and ``scale`` the
+            category's normalisation. Squared, so the pull is proportional to the distance: at
+            the automatic rho (:func:`default_rho`) one step moves a cell ``d`` outside by about
+            ``5 * silhouette_weight * d / steps`` (times ``sqrt(alpha_bar_t)`` with that schedule),
+            whereas the data term's unsquared norm gives every observed cell the same kick.
+        silhouette_weight: Weight of that term (0: the paper's loss).
+        silhouette_cells: ``(2, R, R)`` bool cells it constrains (default ``M | M~``).
+        base: ``(2, 3, R, R)`` metres added to the decoded positions before ``to_world`` (the
+            skinned rest garment of a residual prior), or ``None``.
+        to_world: ``(rotation (3, 3), translation (3,))`` from the prior's frame to the world
+            (``x_world = R x + t``), or ``None`` for a world-frame prior.
 
     Attributes:
         history: Mean loss ``L`` of each call, in call order.
@@ -287,6 +302,11 @@ class DISPGuidance:
         mask_weight: float = 1.0,
         observed_within_panel: bool = False,
         rho_schedule: Literal["constant", "sqrt_alpha_bar"] = "constant",
+        silhouette: Any | None = None,
+        silhouette_weight: float = 0.0,
+        silhouette_cells: Any | None = None,
+        base: Any | None = None,
+        to_world: tuple[Any, Any] | None = None,
     ) -> None:
         if mode not in ("exact", "jacobian_free"):
             raise ValueError(f"DISPGuidance: mode {mode!r} not in ['exact', 'jacobian_free']")
@@ -338,6 +358,26 @@ class DISPGuidance:
         self.target_mask = None if panel is None else uv_to_network_layout(
             panel.float().unsqueeze(1) * 2 - 1)[0]  # (R, 2R) in {-1, 1}
         self.history: list[float] = []
+        self.silhouette = silhouette
+        self.silhouette_weight = float(silhouette_weight)
+        if self.silhouette_weight < 0 or not np.isfinite(self.silhouette_weight):
+            raise ValueError(f"DISPGuidance: silhouette_weight must be >= 0, got {silhouette_weight}")
+        if self.silhouette_weight > 0:
+            if silhouette is None:
+                raise ValueError("DISPGuidance: silhouette_weight > 0 needs the views' silhouettes")
+            cells = (observed if panel is None else panel | observed) if silhouette_cells is None else \
+                _as_tensor(silhouette_cells, None).bool()
+            if cells.shape != (2, r, r):
+                raise ValueError(f"DISPGuidance: silhouette_cells must be (2, {r}, {r}), got {tuple(cells.shape)}")
+            self.silhouette_cells = uv_to_network_layout(cells.unsqueeze(1))[0]  # (R, 2R)
+            b = torch.zeros(2, 3, r, r) if base is None else _as_tensor(base)
+            if b.shape != (2, 3, r, r):
+                raise ValueError(f"DISPGuidance: base must be (2, 3, {r}, {r}), got {tuple(b.shape)}")
+            self.base = uv_to_network_layout(torch.nan_to_num(b))  # (3, R, 2R)
+            rot, trans = (np.eye(3), np.zeros(3)) if to_world is None else to_world
+            self.world_rotation = torch.as_tensor(np.asarray(rot, np.float64), dtype=torch.float32)
+            self.world_translation = torch.as_tensor(np.asarray(trans, np.float64), dtype=torch.float32)
+        self.silhouette_history: list[float] = []
 
     @property
     def requires_model_grad(self) -> bool:
@@ -365,11 +405,33 @@ class DISPGuidance:
             data = (cell * obs).sum((1, 2)) / self.num_observed
         else:
             data = ((res * obs).square().sum((1, 2, 3)) + 1e-12).sqrt()
-        if self.target_mask is None or self.mask_weight == 0:
-            return data
-        mres = (x0_hat[:, 3] - self.target_mask.to(x0_hat)).abs()
-        mask_term = mres.mean((1, 2)) if self.reduction == "mean" else mres.sum((1, 2))
-        return data + self.mask_weight * mask_term
+        loss = data
+        if self.target_mask is not None and self.mask_weight != 0:
+            mres = (x0_hat[:, 3] - self.target_mask.to(x0_hat)).abs()
+            mask_term = mres.mean((1, 2)) if self.reduction == "mean" else mres.sum((1, 2))
+            loss = loss + self.mask_weight * mask_term
+        if self.silhouette_weight > 0:
+            loss = loss + self.silhouette_weight * self.silhouette_term(x0_hat)
+        return loss
+
+    def silhouette_term(self, x0_hat: torch.Tensor) -> torch.Tensor:
+        """The free-space term per sample (see the class docstring), in the data term's units.
+
+        Args:
+            x0_hat: ``(B, 4, R, 2R)`` normalised.
+
+        Returns:
+            ``(B,)``.
+        """
+        centre, scale = self.normaliser._stats(self.category, x0_hat, 2)  # (3, 1, 1), (1, 1, 1)
+        pos = x0_hat[:, :3] * scale + centre + self.base.to(x0_hat)  # (B, 3, R, 2R) prior frame, metres
+        cells = self.silhouette_cells.to(x0_hat.device)
+        pts = pos.permute(0, 2, 3, 1)[:, cells]  # (B, n, 3)
+        world = pts @ self.world_rotation.to(x0_hat).T + self.world_translation.to(x0_hat)
+        dist = self.silhouette(world.reshape(-1, 3)).reshape(world.shape[:2])  # (B, n) metres
+        term = (dist / scale.reshape(())).square().sum(1) / self.num_observed
+        self.silhouette_history.append(float(term.detach().mean()))
+        return term
 
     def __call__(self, x_t: torch.Tensor, t: int, eps: torch.Tensor,
                  alpha_bar_t: torch.Tensor) -> torch.Tensor:
@@ -451,6 +513,10 @@ def complete_uv_map(
     strength: float = 1.0,
     initial_uv: Any | None = None,
     keep_observed: bool = False,
+    silhouette: Any | None = None,
+    silhouette_weight: float = 0.0,
+    base: Any | None = None,
+    to_world: tuple[Any, Any] | None = None,
     progress: bool = False,
     return_guidance: bool = False,
 ):
@@ -493,6 +559,8 @@ def complete_uv_map(
             cell of ``M`` and of M~ (e.g. the rest garment skinned to the body).
         keep_observed: Replace the result by ``U~`` on the observed cells (inpainting-style data
             consistency; not in the paper, where the observations act only through the guidance).
+        silhouette, silhouette_weight, base, to_world: the free-space term of the guidance and
+            how the prior's positions reach the world (see :class:`DISPGuidance`); off by default.
         progress: Show a tqdm bar.
         return_guidance: Also return the :class:`DISPGuidance` (its ``history`` holds ``L`` per step).
 
@@ -503,7 +571,9 @@ def complete_uv_map(
     cat = category_index(category)
     guidance = DISPGuidance(partial_uv, partial_mask, panel_mask, cat, normaliser,
                             rho=0.0 if rho is None else rho, mode=guidance_mode,
-                            normalise_step=normalise_step, reduction=reduction, rho_schedule=rho_schedule)
+                            normalise_step=normalise_step, reduction=reduction, rho_schedule=rho_schedule,
+                            silhouette=silhouette, silhouette_weight=silhouette_weight, base=base,
+                            to_world=to_world)
     if rho is None:  # per step as in a full run, also for a partial (SDEdit) run: a short run
         # with rho scaled up by 1 / strength overshoots (one step at 25x the kick diverges)
         guidance.rho = default_rho(steps, guidance.num_observed)

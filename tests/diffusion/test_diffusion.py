@@ -216,6 +216,41 @@ class TestGuidance:
         with pytest.raises(ValueError, match="rho_schedule"):
             DISPGuidance(*_half_observed(maps[0], mask), mask, 0, UVNormaliser(), rho_schedule="cosine")
 
+    def test_silhouette_term_pulls_cells_back_inside(self):
+        """The free-space term: zero when every cell projects inside the mask, positive and
+        decreasing along its gradient when cells lie outside; refused without silhouettes."""
+        from dmap.geometry.camera import OrthographicCamera
+        from dmap.geometry.silhouette import SilhouetteDistance
+
+        maps, mask = toy_maps(1, 0)
+        norm = UVNormaliser.fit(maps, [mask], [0], num_categories=1)
+        partial, pm = _half_observed(maps[0], mask)
+        cam = OrthographicCamera(height=64, width=64, extent=8.0)
+        pts = np.moveaxis(maps[0], 1, -1)[mask]  # the toy garment's cells
+        pix, _ = cam.project(pts, "front")
+        sil = np.zeros((64, 64), bool)
+        cols, rows = np.floor(pix[:, 0]).astype(int), np.floor(pix[:, 1]).astype(int)
+        sil[rows, cols] = True
+        sil = sil | np.roll(sil, 1, 0) | np.roll(sil, -1, 0) | np.roll(sil, 1, 1) | np.roll(sil, -1, 1)
+        g = DISPGuidance(partial, pm, mask, 0, norm, silhouette=SilhouetteDistance(cam, {"front": sil}),
+                         silhouette_weight=1.0)
+        x0 = norm.encode(maps[0], mask, 0)[None]
+        assert float(g.silhouette_term(x0)) == pytest.approx(0.0, abs=1e-9)
+        moved = x0.clone()
+        moved[:, 0] += 1.0  # every cell one normalised unit along +x: off the mask
+        moved.requires_grad_(True)
+        before = g.silhouette_term(moved)
+        assert float(before) > 0
+        (grad,) = torch.autograd.grad(before.sum(), moved)
+        assert float(grad[:, 0].sum()) > 0  # the way back is -x
+        after = g.silhouette_term((moved - 0.1 * grad / grad.abs().max()).detach())
+        assert float(after) < float(before)
+        assert float(g.loss(moved.detach())) > float(DISPGuidance(partial, pm, mask, 0, norm).loss(moved.detach()))
+        with pytest.raises(ValueError, match="needs the views"):
+            DISPGuidance(partial, pm, mask, 0, norm, silhouette_weight=1.0)
+        with pytest.raises(ValueError, match="silhouette_weight"):
+            DISPGuidance(partial, pm, mask, 0, norm, silhouette=g.silhouette, silhouette_weight=-1.0)
+
     @pytest.mark.parametrize("mode", ["exact", "jacobian_free"])
     def test_guidance_reduces_loss_untrained(self, mode):
         """On a fixed untrained UNet, guided sampling ends with a lower L than unguided sampling."""

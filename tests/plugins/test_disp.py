@@ -388,3 +388,36 @@ def test_reconstruct_without_weights_fails_in_one_line(tmp_path, cli_env):
     assert last == ("dmap: error: no DISP weights at builtin://weights/not-shipped: train them with dmap-train "
                     "(docs/training.md) or set garment_prior.weights=<folder>"), out.stderr
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("which", ["world", "residual"])
+def test_silhouette_guidance_keeps_the_garment_inside_the_masks(registry, bundle, residual_bundle, which):
+    """silhouette_weight > 0: the free-space term moves the completed garment towards the inside of
+    the observed garment masks, through the prior's frame and residual base back to the world."""
+    import torch
+
+    from dmap.geometry.silhouette import SilhouetteDistance
+    from dmap.io import load_input
+    from dmap.types import PartialUVMap
+
+    weights = {"world": bundle, "residual": residual_bundle}[which]
+    inp = load_input(FIXTURE / "trousers" / "000000.npz")
+    outside = {}
+    for w in (0.0, 2.0):
+        pipeline = _pipeline(registry, _fast_config(weights, steps=10, silhouette_weight=w))
+        result = pipeline.run(inp)
+        partial = result.observations.partial_uv
+        assert set(partial.silhouettes) == {"front", "back"} and partial.camera is not None
+        sil = SilhouetteDistance(partial.camera, partial.silhouettes)
+        verts = torch.as_tensor(np.asarray(result.prior.posed.mesh.vertices, np.float64))
+        outside[w] = float(sil(verts).mean())
+        guidance = pipeline.stages["garment_prior"].last_guidance
+        assert len(guidance.silhouette_history) == (10 if w else 0)
+    # measured (mean vertex distance outside the masks): world 0.97 -> 0.30 cm, residual
+    # 0.027 -> 0.008 cm
+    assert outside[2.0] < 0.6 * outside[0.0], outside
+    # without the masks (a partial map built by hand) the setting is refused in one line
+    prior = pipeline.stages["garment_prior"]
+    with pytest.raises(InputError, match="silhouette_weight") as e:
+        prior.fit(PartialUVMap(partial.positions, partial.mask), "trousers", result.observations.body)
+    _one_line(e)

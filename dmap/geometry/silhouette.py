@@ -1,0 +1,94 @@
+"""How far 3D points lie outside the observed garment silhouettes (a free-space constraint).
+
+The garment mask of a view says where the garment is *not*: a point of the garment that projects
+outside the mask of any view would have been seen there. :class:`SilhouetteDistance` measures, for
+world points, the image distance from their projection to the nearest garment pixel of each
+view (0 inside the mask), converted to metres at the point's depth and summed over the views. It
+is differentiable with respect to the points (torch), so the DISP guidance can push completed
+cells that the observations cannot see directly (the sides of a garment, an occluded leg) back
+inside the silhouettes (``dmap.diffusion.guidance.DISPGuidance``, ``silhouette_weight``).
+
+The distance image is OpenCV's exact Euclidean distance transform (``cv2.distanceTransform``,
+``DIST_L2``, ``DIST_MASK_PRECISE``) of the background, from pixel centre to the nearest garment
+pixel centre, sampled bilinearly at the projected point (pixel centres at ``j + 0.5``; beyond
+the image border the border value is used) and lowered by half a pixel, clamped at 0: a point
+anywhere on a garment pixel's square, its border included, is inside (without that, bilinear
+sampling would pull every point on the outermost garment pixels inwards by up to half a pixel).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from dmap._checks import to_numpy
+
+__all__ = ["SilhouetteDistance"]
+
+
+class SilhouetteDistance:
+    """Distance of world points outside the garment silhouettes of one or two views.
+
+    Args:
+        camera: the views' camera (``OrthographicCamera`` or ``PerspectiveCamera``).
+        silhouettes: ``{view: (H, W) bool garment mask}`` with view ``"front"`` or ``"back"``
+            (the back mask as the back view sees it, mirrored). Views with an empty mask are
+            left out (no constraint).
+
+    Raises:
+        ValueError: a mask has the wrong shape, or no view has a garment pixel.
+    """
+
+    def __init__(self, camera: Any, silhouettes: Mapping[str, Any]) -> None:
+        import cv2
+
+        self.camera = camera
+        self.views: list[str] = []
+        self.distance_images: dict[str, torch.Tensor] = {}
+        for view, mask in silhouettes.items():
+            if view not in ("front", "back"):
+                raise ValueError(f"SilhouetteDistance: view {view!r} is not front or back")
+            m = np.asarray(to_numpy(mask)).astype(bool)
+            if m.shape != (camera.height, camera.width):
+                raise ValueError(f"SilhouetteDistance: the {view} mask is {m.shape} but the camera renders "
+                                 f"{(camera.height, camera.width)}")
+            if not m.any():
+                continue
+            # distance of every pixel to the nearest garment pixel (0 on the garment)
+            dt = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            self.distance_images[view] = torch.from_numpy(dt.astype(np.float32))
+            self.views.append(view)
+        if not self.views:
+            raise ValueError("SilhouetteDistance: every garment mask is empty")
+
+    def _metres_per_pixel(self, depth: torch.Tensor) -> torch.Tensor:
+        pixel_size = getattr(self.camera, "pixel_size", None)
+        if pixel_size is not None:  # orthographic
+            return torch.full_like(depth, float(pixel_size))
+        return depth.clamp_min(1e-6) / float(self.camera.focal)
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        """Summed distance outside the silhouettes.
+
+        Args:
+            points: ``(N, 3)`` world points (metres), a torch tensor (gradients flow through).
+
+        Returns:
+            ``(N,)`` metres: for each view, the image distance from the point's projection to the
+            garment pixels (module docstring) times the metres per pixel at its depth, summed
+            over the views.
+        """
+        if points.ndim != 2 or points.shape[-1] != 3:
+            raise ValueError(f"SilhouetteDistance: points must be (N, 3), got {tuple(points.shape)}")
+        total = torch.zeros(points.shape[0], dtype=points.dtype, device=points.device)
+        for view in self.views:
+            pix, depth = self.camera.project(points, view)
+            img = self.distance_images[view].to(points)
+            h, w = img.shape
+            grid = torch.stack([2.0 * pix[:, 0] / w - 1.0, 2.0 * pix[:, 1] / h - 1.0], -1)
+            d = torch.nn.functional.grid_sample(img[None, None], grid[None, None], mode="bilinear",
+                                                padding_mode="border", align_corners=False)[0, 0, 0]
+            total = total + (d - 0.5).clamp_min(0.0) * self._metres_per_pixel(depth)
+        return total
