@@ -170,6 +170,7 @@ def main(argv: Sequence[str] | None = None) -> str:
                      "seconds": _median([r["seconds"] for r in got]),
                      "completion_s": _median([r["timings"]["uv_completion"] for r in got]),
                      "chamfer_cm": _median([r["chamfer_cm"] for r in got]),
+                     "chamfer_points_cm": _median([r["chamfer_points_cm"] for r in got]),
                      "iou": _median([r["iou"] for r in got]),
                      "normal_consistency": _median([r["normal_consistency"] for r in got]),
                      "panel_iou": _median([r["panel_iou"] for r in got])})
@@ -210,15 +211,16 @@ def main(argv: Sequence[str] | None = None) -> str:
         f"{args.iterations} iterations in the sampler rows; medians per garment. Seconds: the whole "
         "DISP fit (completion: the guided sampling alone); M IoU: fitted panel mask vs the true one.",
         "",
-        "| setting | s/garment | CD (cm) | IoU (%) | NC | completion (s) | M IoU (%) |",
-        "|---|---|---|---|---|---|---|",
+        "| setting | s/garment | CD (cm) | CD pts (cm) | IoU (%) | NC | completion (s) | M IoU (%) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if r["kind"] == "sampler":
-            lines.append(f"| {r['setting']} | {r['seconds']:.2f} | {r['chamfer_cm']:.2f} | {100 * r['iou']:.2f} | "
+            lines.append(f"| {r['setting']} | {r['seconds']:.2f} | {r['chamfer_cm']:.2f} | "
+                         f"{r['chamfer_points_cm']:.2f} | {100 * r['iou']:.2f} | "
                          f"{r['normal_consistency']:.3f} | {r['completion_s']:.2f} | {100 * r['panel_iou']:.1f} |")
         else:
-            lines.append(f"| {r['setting']} | {r['seconds']:.2f} | - | - | - | - | {100 * r['panel_iou']:.1f} |")
+            lines.append(f"| {r['setting']} | {r['seconds']:.2f} | - | - | - | - | - | {100 * r['panel_iou']:.1f} |")
     table = "\n".join(lines) + "\n"
     print(table)
     if args.out:

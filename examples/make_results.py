@@ -35,16 +35,20 @@ CONFIGS = [
      ["garment_prior=disp"]),
     ("DISP prior (ground-truth mapping, the paper's completion from noise), back half removed",
      ["garment_prior=disp", "experiment=front_normal_only"]),
+    ("DISP prior from noise with the free-space term (experiment=disp_free_space), front and back observed",
+     ["garment_prior=disp", "experiment=disp_free_space"]),
+    ("DISP prior from noise with the free-space term, back half removed",
+     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.silhouette_weight=2"]),
     ("DISP prior started from the nearest fill (experiment=disp_from_nearest), front and back observed",
      ["garment_prior=disp", "experiment=disp_from_nearest"]),
     ("DISP prior started from the nearest fill, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=nearest_fill",
       "garment_prior.strength=0.3", "garment_prior.keep_observed=true"]),
-    ("DISP prior started from the skinned ISP rest garment (experiment=disp_from_skinned), front and back observed",
+    ("DISP prior started from the skinned ISP rest garment, with the free-space term (experiment=disp_from_skinned), front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned"]),
-    ("DISP prior started from the skinned ISP rest garment, back half removed",
+    ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
-      "garment_prior.strength=0.05", "garment_prior.keep_observed=true"]),
+      "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=1"]),
 ]
 
 
@@ -83,9 +87,12 @@ def main() -> None:
 
 Produced by `python examples/make_results.py --data {Path(args.data).name if Path(args.data).is_absolute() else args.data} --split {args.split}{per_category}` on {date.today().isoformat()}.
 Medians per category over the `{args.split}` split of the synthetic dataset (`docs/data.md`).
-CD: Chamfer distance in cm (10k area-uniform samples per surface, symmetric mean of L2 distances,
-`dmap.metrics`); IoU: silhouette IoU of the rendered reconstruction against the rendered ground
-truth, in %; NC: normal consistency (mean |cos| between nearest surface samples). The estimator
+CD: Chamfer distance in cm, point-to-surface (10k area-uniform samples per surface, each
+compared with the other mesh's surface, symmetric mean of L2 distances, `dmap.metrics`); CD pts:
+the point-to-point CD of many papers (nearest of the other mesh's 10k samples), whose sampling
+floor for two triangulations of the same surface is 0.3-0.5 cm on these garments; IoU:
+silhouette IoU of the rendered reconstruction against the rendered ground truth, in %; NC:
+normal consistency (mean |cos| between each sample's normal and the closest triangle's). The estimator
 stages (segmentation, normals, body, back normals, mapping) are ground-truth oracles in every row
 here, so these rows measure the garment prior and completion alone: the upper bound of the
 learned pipeline (issue targets: CD under 0.5 cm and IoU over 97% per category; with the back

@@ -2,9 +2,11 @@
 # Not in the paper: DISP completion started from the ISP baseline's garment instead of pure noise.
 # G_rest (from the latent fit) is skinned to the body estimate, rasterised into the panel mask M,
 # moved smoothly onto U~ where U~ is observed (dmap.geometry.uvmap.blend_observations), noised to
-# strength * T and denoised with the same guidance (SDEdit); afterwards the observed cells of U^
-# are set to U~. docs/results.md measures it against the nearest fill and the ISP baseline.
+# strength * T and denoised with the same guidance (SDEdit) plus the free-space term of
+# experiment=disp_free_space; afterwards the observed cells of U^ are set to U~.
+# docs/results.md measures it against the nearest fill and the ISP baseline.
 garment_prior:
   start: skinned_rest
   strength: 0.05
   keep_observed: true
+  silhouette_weight: 1.0
