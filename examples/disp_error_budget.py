@@ -7,6 +7,8 @@ Run::
 
 For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in the pipeline):
 
+* **UV map**: the *true* UV map U read at the vertices of the *true* rest mesh (its own pattern):
+  what the UV-map representation at the bundle's R loses before any estimate is made.
 * **ISP**: the Eq. (z) latent fit to M~ with the bundle's default ``DISPConfig`` settings; the IoU
   of its panel mask M with the true one; and the garment obtained by reading the *true* UV map U
   at the vertices of the ISP's rest mesh G_rest (the true U filled by nearest cells where M exceeds
@@ -75,6 +77,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     for s, obs in zip(samples, observed):
         partial = obs.partial_uv
         U, M = s.uv_map(R)
+        own = posed_mesh_from_uv_map(s.garment_mesh(s.rest_vertices), U, M)  # the representation alone
+        m_own = s.evaluate(SimpleNamespace(garment=PosedGarment(own)))
         fitted = prior.fit_rest(partial, s.category, body=obs.body)  # steps 1-2 of DISP, its default settings
         panel, rest = fitted.panel_mask, fitted.mesh
         region = panel | M
@@ -83,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         isp_rest = (rest.vertices, rest.vertex_of_panel[rest.faces])
         true_rest = (s.rest_vertices, s.garment.vertex_of_panel[s.garment.faces])
         row = {"sample": f"{s.category}/{s.index:06d}", "observed_fraction": float((np.asarray(partial.mask) & M).sum() / M.sum()),
-               "panel_iou": panel_iou(panel, M), "true_uv_on_isp_mesh": m,
+               "panel_iou": panel_iou(panel, M), "true_uv_on_true_mesh": m_own, "true_uv_on_isp_mesh": m,
                "rest": {"chamfer_cm": chamfer_distance_cm(isp_rest, true_rest),
                         "normal_consistency": normal_consistency(isp_rest, true_rest),
                         "dihedral_deg": median_dihedral_deg(isp_rest),
@@ -107,7 +111,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
             row["prior"][str(t)] = {"position_error_cm": float(err),
                                     "mask_accuracy": float(((x0_hat[0, 3] > 0) == inside).float().mean())}
         rows.append(row)
-        print(f"{row['sample']}: observed {row['observed_fraction']:.2f}, M IoU {row['panel_iou']:.3f}, "
+        print(f"{row['sample']}: observed {row['observed_fraction']:.2f}, true U on the true mesh CD "
+              f"{m_own['chamfer_cm']:.2f} cm IoU {m_own['iou']:.3f}, M IoU {row['panel_iou']:.3f}, "
               f"true U on the ISP mesh CD {m['chamfer_cm']:.2f} cm IoU {m['iou']:.3f}; G_rest CD "
               f"{row['rest']['chamfer_cm']:.2f} cm NC {row['rest']['normal_consistency']:.2f} dihedral "
               f"{row['rest']['dihedral_deg']:.0f} deg (true {row['rest']['true_dihedral_deg']:.0f}); prior x0 error "
@@ -118,6 +123,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
     summary = {"weights": str(w.root), "split": args.split, "front_only": args.front_only, "n": len(rows),
                "median_panel_iou": med(lambda r: r["panel_iou"]),
+               "median_true_uv_on_true_mesh": {k: med(lambda r, k=k: r["true_uv_on_true_mesh"][k])
+                                               for k in ("chamfer_cm", "iou", "normal_consistency")},
                "median_true_uv_on_isp_mesh": {k: med(lambda r, k=k: r["true_uv_on_isp_mesh"][k])
                                               for k in ("chamfer_cm", "iou", "normal_consistency")},
                "median_rest": {k: med(lambda r, k=k: r["rest"][k])
