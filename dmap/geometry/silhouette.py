@@ -10,8 +10,10 @@ inside the silhouettes (``dmap.diffusion.guidance.DISPGuidance``, ``silhouette_w
 
 The distance image is OpenCV's exact Euclidean distance transform (``cv2.distanceTransform``,
 ``DIST_L2``, ``DIST_MASK_PRECISE``) of the background, from pixel centre to the nearest garment
-pixel centre, sampled bilinearly at the projected point (pixel centres at ``j + 0.5``; beyond
-the image border the border value is used) and lowered by half a pixel, clamped at 0: a point
+pixel centre, sampled bilinearly at the projected point (pixel centres at ``j + 0.5``) and lowered by half a
+pixel, clamped at 0; a point projecting beyond the image border takes the value at the nearest
+border point plus its distance to the image (the garment masks end at the border, so the space
+beyond it is free too, and a garment hanging out of the frame is pulled back). A point
 anywhere on a garment pixel's square, its border included, is inside (without that, bilinear
 sampling would pull every point on the outermost garment pixels inwards by up to half a pixel).
 """
@@ -87,8 +89,11 @@ class SilhouetteDistance:
             pix, depth = self.camera.project(points, view)
             img = self.distance_images[view].to(points)
             h, w = img.shape
-            grid = torch.stack([2.0 * pix[:, 0] / w - 1.0, 2.0 * pix[:, 1] / h - 1.0], -1)
+            inside = torch.stack([pix[:, 0].clamp(0.0, float(w)), pix[:, 1].clamp(0.0, float(h))], -1)
+            beyond = (pix - inside).norm(dim=-1)  # pixels outside the image, 0 within it
+            grid = torch.stack([2.0 * inside[:, 0] / w - 1.0, 2.0 * inside[:, 1] / h - 1.0], -1)
             d = torch.nn.functional.grid_sample(img[None, None], grid[None, None], mode="bilinear",
                                                 padding_mode="border", align_corners=False)[0, 0, 0]
-            total = total + (d - 0.5).clamp_min(0.0) * self._metres_per_pixel(depth)
+            d = (d - 0.5).clamp_min(0.0) + beyond
+            total = total + d * self._metres_per_pixel(depth)
         return total

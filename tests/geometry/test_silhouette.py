@@ -37,6 +37,18 @@ def test_zero_inside_and_euclidean_distance_outside():
     assert float(sil(_point_at_pixel(35.5, 35.5))[0]) == pytest.approx(0.01 * (np.hypot(6, 6) - 0.5), abs=1e-4)
 
 
+def test_beyond_the_image_the_distance_keeps_growing():
+    # a block touching the bottom border: below the image the distance is the border's plus the
+    # distance to the image, so a garment hanging out of the frame is still pulled back
+    m = np.zeros((40, 40), bool)
+    m[20:, 10:30] = True  # rows 20-39 reach the bottom edge
+    sil = SilhouetteDistance(_ortho(), {"front": m})
+    assert float(sil(_point_at_pixel(20.5, 39.5))[0]) == 0.0
+    assert float(sil(_point_at_pixel(20.5, 45.0))[0]) == pytest.approx(0.05, abs=1e-6)  # 5 px below
+    far = float(sil(_point_at_pixel(35.5, 45.0))[0])  # beside the block and below the image
+    assert far == pytest.approx(0.01 * (5.5 + 5.0), abs=1e-4)
+
+
 def test_views_add_and_gradient_points_back_inside():
     # orthographic: the mirrored back view sees the same (x, y), so two views double the distance
     both = SilhouetteDistance(_ortho(), {"front": _block_mask(), "back": _block_mask()})
