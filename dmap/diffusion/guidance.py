@@ -245,6 +245,11 @@ class UVNormaliser:
         return (uv_map - centre) / scale
 
 
+#: Knee of the Huber penalty of the free-space term, metres (:class:`DISPGuidance`): a cell 5 cm
+#: outside the silhouettes is pulled as hard as any cell further out.
+SILHOUETTE_HUBER_M = 0.05
+
+
 class DISPGuidance:
     """Manifold guidance towards a partial UV map and a panel mask (Eqs. guided_loss, guidance).
 
@@ -270,13 +275,16 @@ class DISPGuidance:
             of growing as ``1 / sqrt(alpha_bar_t)``, about 160x at ``t = T``; not in the paper).
         silhouette: a :class:`~dmap.geometry.silhouette.SilhouetteDistance` of the views' garment
             masks, or ``None``. With ``silhouette_weight > 0`` the loss gains a free-space term
-            (not in the paper): ``silhouette_weight * sum_c (d_sil(X_c) / scale)^2 / |M~|`` over
+            (not in the paper): ``silhouette_weight * sum_c h(d_sil(X_c)) / scale^2 / |M~|`` over
             the cells ``c`` of ``silhouette_cells``, ``X_c`` the cell's world position decoded from
-            ``x0_hat``, ``d_sil`` its distance outside the silhouettes in metres and ``scale`` the
-            category's normalisation. Squared, so the pull is proportional to the distance: at
-            the automatic rho (:func:`default_rho`) one step moves a cell ``d`` outside by about
-            ``5 * silhouette_weight * d / steps`` (times ``sqrt(alpha_bar_t)`` with that schedule),
-            whereas the data term's unsquared norm gives every observed cell the same kick.
+            ``x0_hat``, ``d_sil`` its distance outside the silhouettes in metres, ``scale`` the
+            category's normalisation and ``h`` the Huber function with knee
+            :data:`SILHOUETTE_HUBER_M` (``d^2`` below it, linear above). Quadratic near the
+            silhouette, so the pull is proportional to the distance: at the automatic rho
+            (:func:`default_rho`) one step moves a cell ``d`` outside by about
+            ``5 * silhouette_weight * d / steps`` (times ``sqrt(alpha_bar_t)`` with that schedule);
+            linear far from it, so a wild ``x0_hat`` of an early, noisy step gets a bounded kick
+            (as the data term's unsquared norm gives every observed cell).
         silhouette_weight: Weight of that term (0: the paper's loss).
         silhouette_cells: ``(2, R, R)`` bool cells it constrains (default ``M | M~``).
         base: ``(2, 3, R, R)`` metres added to the decoded positions before ``to_world`` (the
@@ -429,7 +437,9 @@ class DISPGuidance:
         pts = pos.permute(0, 2, 3, 1)[:, cells]  # (B, n, 3)
         world = pts @ self.world_rotation.to(x0_hat).T + self.world_translation.to(x0_hat)
         dist = self.silhouette(world.reshape(-1, 3)).reshape(world.shape[:2])  # (B, n) metres
-        term = (dist / scale.reshape(())).square().sum(1) / self.num_observed
+        knee = SILHOUETTE_HUBER_M
+        huber = torch.where(dist <= knee, dist.square(), 2 * knee * dist - knee ** 2)
+        term = huber.sum(1) / scale.reshape(()).square() / self.num_observed
         self.silhouette_history.append(float(term.detach().mean()))
         return term
 

@@ -413,8 +413,8 @@ def test_silhouette_guidance_keeps_the_garment_inside_the_masks(registry, bundle
         outside[w] = float(sil(verts).mean())
         guidance = pipeline.stages["garment_prior"].last_guidance
         assert len(guidance.silhouette_history) == (10 if w else 0)
-    # measured (mean vertex distance outside the masks): world 0.97 -> 0.30 cm, residual
-    # 0.027 -> 0.008 cm
+    # measured (mean vertex distance outside the masks): world 1.22 -> 0.25 cm, residual
+    # 0.027 -> 0.004 cm
     assert outside[2.0] < 0.6 * outside[0.0], outside
     # without the masks (a partial map built by hand) the setting is refused in one line
     prior = pipeline.stages["garment_prior"]
