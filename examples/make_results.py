@@ -48,7 +48,7 @@ CONFIGS = [
      ["garment_prior=disp", "experiment=disp_from_skinned"]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
-      "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=1"]),
+      "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2"]),
 ]
 
 

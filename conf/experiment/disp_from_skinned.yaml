@@ -9,4 +9,4 @@ garment_prior:
   start: skinned_rest
   strength: 0.05
   keep_observed: true
-  silhouette_weight: 1.0
+  silhouette_weight: 2.0
