@@ -43,7 +43,8 @@ from scipy.spatial import cKDTree
 
 CD_TARGETS = ("surface", "points")
 
-__all__ = ["CD_TARGETS", "closest_on_surface", "sample_surface", "chamfer_distance_cm", "mask_iou", "normal_consistency", "median_dihedral_deg"]
+__all__ = ["CD_TARGETS", "closest_on_surface", "compare_meshes", "sample_surface", "chamfer_distance_cm", "mask_iou",
+           "normal_consistency", "median_dihedral_deg"]
 
 
 def _np(array: Any, name: str) -> np.ndarray:
@@ -110,8 +111,7 @@ def sample_surface(vertices, faces, num_samples: int = 10_000, seed: int = 0) ->
     if int(num_samples) <= 0:
         raise ValueError(f"num_samples must be positive, got {num_samples}")
     tri = v[f]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    double_area = np.linalg.norm(cross, axis=1)
+    cross, double_area = _face_cross(v, f)
     total = double_area.sum()
     if not total > 0:
         raise ValueError("mesh has zero surface area")
@@ -247,26 +247,83 @@ def normal_consistency(mesh_a, mesh_b, num_samples: int = 10_000, seed: int = 0,
     _check_target(target)
     va, fa = _as_mesh(mesh_a, "mesh_a")
     vb, fb = _as_mesh(mesh_b, "mesh_b")
-    pa, na = sample_surface(va, fa, num_samples, seed)
-    pb, nb = sample_surface(vb, fb, num_samples, seed)
-    if target == "surface":
-        cos_a = np.sum(na * _face_normals(vb, fb)[closest_on_surface(pa, vb, fb)[1]], axis=1)
-        cos_b = np.sum(nb * _face_normals(va, fa)[closest_on_surface(pb, va, fa)[1]], axis=1)
-    else:
-        _, ia = cKDTree(pb).query(pa, k=1)
-        _, ib = cKDTree(pa).query(pb, k=1)
-        cos_a = np.sum(na * nb[ia], axis=1)
-        cos_b = np.sum(nb * na[ib], axis=1)
+    pair = _MeshPair(va, fa, vb, fb, num_samples, seed)
+    cos_a, cos_b = pair.cosines(target)
     if not signed:
         cos_a, cos_b = np.abs(cos_a), np.abs(cos_b)
     return float(0.5 * (cos_a.mean() + cos_b.mean()))
 
 
-def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Unit normals of the faces (zero for degenerate ones)."""
+class _MeshPair:
+    """Two meshes sampled once (own generator each, ``seed``); nearest-sample and closest-triangle
+    queries in both directions are made on first use and kept, so CD and NC share them."""
+
+    def __init__(self, va, fa, vb, fb, num_samples: int, seed: int) -> None:
+        self.meshes = ((va, fa), (vb, fb))
+        self.samples = (sample_surface(va, fa, num_samples, seed), sample_surface(vb, fb, num_samples, seed))
+        self._nearest: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._closest: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def nearest(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Samples of mesh ``i`` to the nearest sample of the other: ``(distances, indices)``."""
+        if i not in self._nearest:
+            self._nearest[i] = cKDTree(self.samples[1 - i][0]).query(self.samples[i][0], k=1)
+        return self._nearest[i]
+
+    def closest(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Samples of mesh ``i`` to the other mesh's surface: ``(distances, triangles)``."""
+        if i not in self._closest:
+            self._closest[i] = closest_on_surface(self.samples[i][0], *self.meshes[1 - i])
+        return self._closest[i]
+
+    def distances(self, i: int, target: str) -> np.ndarray:
+        return (self.closest(i) if target == "surface" else self.nearest(i))[0]
+
+    def cosines(self, target: str) -> tuple[np.ndarray, np.ndarray]:
+        out = []
+        for i in (0, 1):
+            normals = self.samples[i][1]
+            if target == "surface":
+                other = _face_normals(*self.meshes[1 - i])[self.closest(i)[1]]
+            else:
+                other = self.samples[1 - i][1][self.nearest(i)[1]]
+            out.append(np.sum(normals * other, axis=1))
+        return out[0], out[1]
+
+
+def compare_meshes(mesh_a, mesh_b, num_samples: int = 10_000, seed: int = 0) -> dict[str, float]:
+    """CD (point-to-surface and point-to-point, cm) and NC (``|cos|``, surface) of two meshes at once.
+
+    The same numbers as :func:`chamfer_distance_cm` (both ``target`` values) and
+    :func:`normal_consistency` with the same ``num_samples`` and ``seed``, from one sampling and one
+    set of queries.
+
+    Returns:
+        ``{"chamfer_cm", "chamfer_points_cm", "normal_consistency"}``.
+    """
+    va, fa = _as_mesh(mesh_a, "mesh_a")
+    vb, fb = _as_mesh(mesh_b, "mesh_b")
+    pair = _MeshPair(va, fa, vb, fb, num_samples, seed)
+    cos_a, cos_b = pair.cosines("surface")
+
+    def cd(target: str) -> float:
+        return float(0.5 * (np.mean(pair.distances(0, target) * 100.0) + np.mean(pair.distances(1, target) * 100.0)))
+
+    return {"chamfer_cm": cd("surface"), "chamfer_points_cm": cd("points"),
+            "normal_consistency": float(0.5 * (np.abs(cos_a).mean() + np.abs(cos_b).mean()))}
+
+
+def _face_cross(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per face: the edge cross product ``(F, 3)`` and its length, twice the face area ``(F,)``."""
     tri = v[f]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    return cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-300)
+    return cross, np.linalg.norm(cross, axis=1)
+
+
+def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Unit normals of the faces (zero for degenerate ones)."""
+    cross, double_area = _face_cross(v, f)
+    return cross / np.maximum(double_area, 1e-300)[:, None]
 
 
 def median_dihedral_deg(mesh: Any) -> float:

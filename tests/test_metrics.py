@@ -7,7 +7,7 @@ import pytest
 import torch
 import trimesh
 
-from dmap.metrics import (chamfer_distance_cm, mask_iou, median_dihedral_deg, normal_consistency,
+from dmap.metrics import (chamfer_distance_cm, compare_meshes, mask_iou, median_dihedral_deg, normal_consistency,
                           sample_surface)
 
 
@@ -142,3 +142,14 @@ def test_median_dihedral_flat_icosahedron_and_folded_grid():
     v[:, 2] = rng.uniform(-0.2, 0.2, len(v))          # crumpled: noise as large as the edges
     assert median_dihedral_deg((v, f)) > 30.0
     assert np.isnan(median_dihedral_deg((np.eye(3), np.array([[0, 1, 2]]))))
+
+
+def test_compare_meshes_equals_the_single_metrics():
+    """One sampling for both CDs and NC gives exactly the numbers of the separate functions."""
+    a = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    b = trimesh.creation.uv_sphere(radius=0.32, count=[40, 40])
+    got = compare_meshes(a, b, num_samples=4000, seed=2)
+    assert got == {"chamfer_cm": chamfer_distance_cm(a, b, 4000, 2),
+                   "chamfer_points_cm": chamfer_distance_cm(a, b, 4000, 2, target="points"),
+                   "normal_consistency": normal_consistency(a, b, 4000, 2)}
+    assert got["chamfer_cm"] == pytest.approx(2.0, abs=0.1)  # radii 0.30 and 0.32 m

@@ -267,7 +267,7 @@ class SyntheticSample:
         one (with its sampling floor, for comparison with papers that report it), ``iou`` the
         silhouette IoU and ``normal_consistency`` the NC.
         """
-        from dmap.metrics import chamfer_distance_cm, mask_iou, normal_consistency
+        from dmap.metrics import compare_meshes, mask_iou
         from dmap.render.observations import render_observations
 
         mesh = result.garment.mesh
@@ -282,12 +282,9 @@ class SyntheticSample:
         # IoU is reported; with a perspective camera both views are compared.
         views = (0,) if type(self.camera).__name__ == "OrthographicCamera" else (0, 1)
         iou = float(np.mean([mask_iou(obs.garment_silhouette[i], gt_sil[i]) for i in views]))
-        return {
-            "chamfer_cm": chamfer_distance_cm((v, f), gt),
-            "chamfer_points_cm": chamfer_distance_cm((v, f), gt, target="points"),
-            "iou": iou,
-            "normal_consistency": normal_consistency((v, f), gt),
-        }
+        surface = compare_meshes((v, f), gt)  # one sampling for both CDs and NC
+        return {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"],
+                "iou": iou, "normal_consistency": surface["normal_consistency"]}
 
     # -- storage ---------------------------------------------------------------------------
 
