@@ -123,8 +123,8 @@ class DISPConfig:
             consistency, not in the paper; default off).
         silhouette_weight: weight of the free-space term of the guidance (not in the paper; 0 =
             off): every cell of ``M`` is pulled back inside the garment masks of the observed
-            views (``PartialUVMap.silhouettes``), as hard per metre outside as an observed cell
-            per metre off its target (``dmap.diffusion.guidance.DISPGuidance``,
+            views (``PartialUVMap.silhouettes``), in proportion to how far out it is up to 5 cm
+            and with a bounded pull beyond (a Huber penalty; ``dmap.diffusion.guidance.DISPGuidance``,
             ``dmap.geometry.silhouette.SilhouetteDistance``).
         seed: seed of the sampler's noise.
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
