@@ -30,14 +30,29 @@ class PipelineSettings:
         uv_resolution: R, the resolution of the UV position maps (front and back panels).
         use_back_view: assemble U~ from the back mapping too (the paper's default); ``False`` is
             the front-only ablation.
+        uv_cell_rule: how a cell of U~ is valued from its pixels: ``"linear"`` (the local plane
+            through the pixels around the cell, read at its centre) or ``"mean"`` (the mean of its
+            own pixels' points); ``dmap.geometry.backproject``.
+        uv_cell_sigma: width (cells) of the ``"linear"`` rule's weights. With ground-truth mapping
+            0.25 and 0.35 are within 0.03 cm of each other and better than 0.5 or 1
+            (``examples/uv_cell_rule.py``); 0.35 keeps a little more of the neighbours for
+            noisier, estimated mappings, which may want more still.
     """
 
     uv_resolution: int = 64
     use_back_view: bool = True
+    uv_cell_rule: str = "linear"
+    uv_cell_sigma: float = 0.35
 
     def __post_init__(self) -> None:
+        from dmap.geometry.backproject import CELL_RULES
+
         if self.uv_resolution < 8 or self.uv_resolution > 1024:
             raise InputError(f"pipeline.uv_resolution is {self.uv_resolution}; use a value in [8, 1024]")
+        if self.uv_cell_rule not in CELL_RULES:
+            raise InputError(f"pipeline.uv_cell_rule is {self.uv_cell_rule!r}; use one of {', '.join(CELL_RULES)}")
+        if not self.uv_cell_sigma > 0:
+            raise InputError(f"pipeline.uv_cell_sigma is {self.uv_cell_sigma}; use a positive width in cells")
 
 
 class Pipeline:
@@ -136,6 +151,8 @@ class Pipeline:
             mapping.depth_back,
             mask_back,
             self.settings.uv_resolution,
+            rule=self.settings.uv_cell_rule,
+            sigma_cells=self.settings.uv_cell_sigma,
         )
         silhouettes = {"front": np.asarray(mapping.mask_front, bool)}
         if self.settings.use_back_view:

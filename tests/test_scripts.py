@@ -1,4 +1,4 @@
-"""The DISP figure and benchmark scripts run end to end on the fixture with a tiny bundle.
+"""The DISP figure, study and benchmark scripts run end to end on the fixture with a tiny bundle.
 
 ``examples/completion_figure.py`` and ``benchmarks/disp_prior.py`` are scripts, not modules of the
 package: they are loaded from their files and their ``main(argv)`` is called. The bundle
@@ -70,6 +70,19 @@ def test_disp_error_budget(bundle, tmp_path):
     assert _finite(summary["median_true_uv_on_isp_mesh"]["chamfer_cm"])
     errors = summary["median_prior_position_error_cm"]
     assert set(errors) == {"50", "200", "500", "800"} and all(_finite(v) and v >= 0 for v in errors.values())
+
+
+def test_uv_cell_rule_study(tmp_path):
+    """The linear cell rule reads the fixture garments' true maps more closely than the mean."""
+    script = _load("examples/uv_cell_rule.py")
+    out = tmp_path / "rule.json"
+    summary = script.main(["--data", str(FIXTURE), "--split", "all", "--per-category", "1",
+                           "--resolution", "32", "--sigmas", "0.35", "--json", str(out)])
+    assert set(summary) == {"mean", "linear 0.35"} and len(json.loads(out.read_text())["samples"]) == 8
+    for category, mean in summary["mean"].items():
+        linear = summary["linear 0.35"][category]
+        assert linear["error_p50_cm"] < 0.7 * mean["error_p50_cm"], category
+        assert 0.5 < linear["iou"] <= 1 and 0.5 < mean["iou"] <= 1
 
 
 def test_disp_prior_benchmark(bundle, tmp_path, capsys):

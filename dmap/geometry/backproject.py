@@ -4,6 +4,24 @@ Every foreground pixel ``(x, y)`` of a view goes to 3D with its depth, ``(X, Y, 
 (Eq. bproj), and to UV space with its predicted coordinates ``C[x, y] = (u, v, sigma)`` (Eq. uv);
 the 3D point is written to the cell of ``(u, v)`` on the panel given by the sign of ``sigma``,
 giving the partial UV map ``U~`` and mask ``M~``.
+
+Which value a cell gets from its pixels (``rule``, :data:`CELL_RULES`):
+
+* ``"linear"`` (default): the surface point at the **cell centre**, from a weighted least-squares
+  plane ``X(u, v) = a + B (u - u_c, v - v_c)`` through the pixels of the cell and of its 8
+  neighbours on the same panel (Gaussian weights of the UV distance to the centre, ``sigma_cells``;
+  a tiny ridge on ``B`` turns a lone pixel into its own value and a row of pixels into a line).
+  ``a`` is the value. This is what a cell of a rasterised UV map means (``rasterize_uv_map`` and the
+  prior's training maps hold the surface at cell centres), and a cell that the garment only
+  partly covers, at the panel boundary, is extrapolated to its centre instead of taking the mean of
+  pixels that all lie on one side of it. With ground-truth mapping (12 validation garments, both
+  views, ``sigma_cells`` 0.35) the error of U~ against the true map drops from a median of
+  0.21-0.23 cm per category to 0.03-0.07 cm (95th percentile 0.8-1.0 -> 0.2-0.4 cm), and the garment
+  read from U~ on the true pattern gains 0.5-2.2% silhouette IoU (``examples/uv_cell_rule.py``,
+  ``docs/conventions.md``).
+* ``"mean"``: the mean of the 3D points of the cell's own pixels (the plain reading of the paper).
+
+Only observed cells get a value: the rule never adds a cell to ``M~``.
 """
 
 from __future__ import annotations
@@ -13,6 +31,9 @@ from typing import Any
 import numpy as np
 
 from dmap.geometry.uvmap import SENTINEL
+
+CELL_RULES = ("linear", "mean")
+_SLOPE_RIDGE = 1e-6  # guards rank-deficient cells (one pixel, one row); small enough not to bias the centre
 
 
 def _is_torch(a: Any) -> bool:
@@ -48,6 +69,8 @@ def assemble_partial_uv_map(
     depth_back: Any = None,
     mask_back: Any = None,
     resolution: int = 64,
+    rule: str = "linear",
+    sigma_cells: float = 0.35,
 ):
     """Assemble the partial UV map ``U~`` and mask ``M~`` from front and back observations.
 
@@ -55,9 +78,11 @@ def assemble_partial_uv_map(
     is back-projected with its depth through ``camera.unproject`` and written to the UV cell that
     contains its ``(u, v)`` (cell ``(i, j)`` = ``floor((1 - v) R / 2)``, ``floor((u + 1) R / 2)``,
     clamped to the grid) on panel 0 if the side is ``> 0`` and panel 1 if ``< 0``; pixels with side
-    exactly 0 are ignored. **Several pixels in one cell (from either view) are averaged**
-    (scatter-mean of their 3D points). Cells without pixels hold the sentinel ``(-1, -1, -1)`` and
-    0 in the mask.
+    exactly 0 are ignored. A cell with at least one pixel (from either view) is observed; its value
+    is given by ``rule`` (module docstring): by default the local plane through the pixels of the
+    cell and its neighbours evaluated at the cell centre, with ``rule="mean"`` the scatter-mean of
+    its own pixels' 3D points. Cells without pixels hold the sentinel ``(-1, -1, -1)`` and 0 in the
+    mask.
 
     Inputs may be numpy arrays or torch tensors. With torch ``depth_*``, the result is a torch
     tensor differentiable with respect to depth (the cell assignment from ``coords`` is discrete).
@@ -71,6 +96,8 @@ def assemble_partial_uv_map(
         depth_back: ``(H, W)`` ``D_B^g`` (``Z - z_back``), or None.
         mask_back: ``(H, W)`` bool, or None.
         resolution: ``R`` of the UV map.
+        rule: ``"linear"`` or ``"mean"`` (:data:`CELL_RULES`).
+        sigma_cells: width (standard deviation, in cells) of the ``"linear"`` rule's weights.
 
     Returns:
         ``partial_uv (2, 3, R, R) float32`` and ``partial_mask (2, R, R) bool`` (torch tensors
@@ -83,6 +110,10 @@ def assemble_partial_uv_map(
     R = int(resolution)
     if R <= 0:
         raise ValueError(f"resolution must be positive, got {R}")
+    if rule not in CELL_RULES:
+        raise ValueError(f"rule={rule!r} is not one of {', '.join(CELL_RULES)}")
+    if not sigma_cells > 0:
+        raise ValueError(f"sigma_cells must be positive, got {sigma_cells}")
     views = [("front", coords_front, depth_front, mask_front)]
     back = (coords_back, depth_back, mask_back)
     if any(a is not None for a in back):
@@ -91,7 +122,7 @@ def assemble_partial_uv_map(
         views.append(("back", coords_back, depth_back, mask_back))
 
     use_torch = any(_is_torch(v[2]) for v in views)
-    points, cells = [], []
+    points, cells, uvs = [], [], []
     for name, coords, depth, mask in views:
         H, W = _check_view_inputs(name, coords, depth, mask)
         if (H, W) != (camera.height, camera.width):
@@ -107,6 +138,7 @@ def assemble_partial_uv_map(
         cj = np.clip(np.floor((u + 1.0) * R / 2.0), 0, R - 1).astype(np.int64)
         panel = np.where(s > 0, 0, 1)
         cells.append(panel * R * R + ci * R + cj)
+        uvs.append(np.stack([u, v], -1))
         pix = np.stack([jj + 0.5, ii + 0.5], -1)
         if use_torch:
             import torch
@@ -127,22 +159,102 @@ def assemble_partial_uv_map(
     count = np.bincount(cell, minlength=n_cells)
     filled = count > 0
     partial_mask = filled.reshape(2, R, R)
+    if rule == "linear":
+        pair_cell, pair_pixel, design = _plane_design(np.concatenate(uvs), cell, filled, R, sigma_cells)
     if use_torch:
         import torch
 
         pts = torch.cat(points)
-        idx = torch.as_tensor(cell)
-        sums = torch.zeros(n_cells, 3, dtype=pts.dtype).index_add(0, idx, pts)
-        cnt = torch.as_tensor(np.maximum(count, 1), dtype=pts.dtype)[:, None]
-        mean = sums / cnt
-        out = torch.where(torch.as_tensor(filled)[:, None], mean, torch.full_like(mean, SENTINEL))
+        if rule == "linear":
+            value = _plane_values(torch.as_tensor(pair_cell), torch.as_tensor(pair_pixel),
+                                  torch.as_tensor(design, dtype=pts.dtype), pts, n_cells)
+        else:
+            idx = torch.as_tensor(cell)
+            sums = torch.zeros(n_cells, 3, dtype=pts.dtype).index_add(0, idx, pts)
+            value = sums / torch.as_tensor(np.maximum(count, 1), dtype=pts.dtype)[:, None]
+        out = torch.where(torch.as_tensor(filled)[:, None], value, torch.full_like(value, SENTINEL))
         uv = out.reshape(2, R, R, 3).permute(0, 3, 1, 2).to(torch.float32)
         return uv, torch.as_tensor(partial_mask)
     pts = np.concatenate(points)
-    sums = np.stack([np.bincount(cell, weights=pts[:, k], minlength=n_cells) for k in range(3)], -1)
-    mean = np.where(filled[:, None], sums / np.maximum(count, 1)[:, None], SENTINEL)
-    uv = mean.reshape(2, R, R, 3).transpose(0, 3, 1, 2).astype(np.float32)
+    if rule == "linear":
+        value = _plane_values(pair_cell, pair_pixel, design, pts, n_cells)
+    else:
+        sums = np.stack([np.bincount(cell, weights=pts[:, k], minlength=n_cells) for k in range(3)], -1)
+        value = sums / np.maximum(count, 1)[:, None]
+    value = np.where(filled[:, None], value, SENTINEL)
+    uv = value.reshape(2, R, R, 3).transpose(0, 3, 1, 2).astype(np.float32)
     return uv, partial_mask
 
 
-__all__ = ["assemble_partial_uv_map"]
+def _plane_design(uv: np.ndarray, cell: np.ndarray, filled: np.ndarray, R: int, sigma: float):
+    """Pixel-cell pairs of the ``"linear"`` rule and their weighted design rows.
+
+    Every pixel is paired with its own cell and the observed cells among its 8 neighbours (same
+    panel). Offsets are in cells, from the cell centre to the pixel's ``(u, v)``.
+
+    Args:
+        uv: ``(N, 2)`` pixel pattern coordinates; cell: ``(N,)`` flat cell index of each pixel;
+        filled: ``(2 R^2,)`` observed cells; R: resolution; sigma: weight width (cells).
+
+    Returns:
+        ``pair_cell (K,)``, ``pair_pixel (K,)`` and ``design (K, 3)`` = ``sqrt(w) (1, du, dv)``.
+    """
+    panel, rem = np.divmod(cell, R * R)
+    ci, cj = np.divmod(rem, R)
+    d = np.arange(-1, 2)
+    di = np.repeat(d, 3)[None]
+    dj = np.tile(d, 3)[None]
+    ni, nj = ci[:, None] + di, cj[:, None] + dj                          # (N, 9)
+    inside = (ni >= 0) & (ni < R) & (nj >= 0) & (nj < R)
+    flat = panel[:, None] * R * R + np.clip(ni, 0, R - 1) * R + np.clip(nj, 0, R - 1)
+    ok = inside & filled[flat]
+    pixel = np.broadcast_to(np.arange(len(cell))[:, None], ok.shape)[ok]
+    pair_cell = flat[ok]
+    # cell centre (u_c, v_c) of row i, column j: u = -1 + (j + 0.5) 2 / R, v = 1 - (i + 0.5) 2 / R
+    du = (uv[pixel, 0] + 1.0) * R / 2.0 - (nj[ok] + 0.5)
+    dv = (1.0 - uv[pixel, 1]) * R / 2.0 - (ni[ok] + 0.5)
+    sw = np.exp(-(du ** 2 + dv ** 2) / (4.0 * sigma ** 2))               # sqrt of exp(-r^2 / 2 s^2)
+    design = sw[:, None] * np.stack([np.ones_like(du), du, -dv], -1)      # columns: 1, du, dv (v up)
+    return pair_cell, pixel, design
+
+
+def _plane_values(pair_cell, pair_pixel, design, pts, n_cells: int):
+    """Weighted least-squares plane per cell, evaluated at the centre (numpy or torch).
+
+    Args:
+        pair_cell, pair_pixel: ``(K,)`` indices; design: ``(K, 3)`` ``sqrt(w) (1, du, dv)``;
+        pts: ``(N, 3)`` pixel points; n_cells: number of cells.
+
+    Returns:
+        ``(n_cells, 3)``: the plane's offset ``a`` (zero for cells without pairs).
+    """
+    if _is_torch(pts):
+        import torch
+
+        f64 = torch.float64  # the normal matrices of one-row cells are near singular
+        design = design.to(f64)
+        sw = design[:, :1]
+        a_t_a = torch.zeros(n_cells, 3, 3, dtype=f64).index_add(
+            0, pair_cell, design[:, :, None] * design[:, None, :])
+        a_t_y = torch.zeros(n_cells, 3, 3, dtype=f64).index_add(
+            0, pair_cell, design[:, :, None] * (sw * pts[pair_pixel].to(f64))[:, None, :])
+        ridge = torch.diag(torch.tensor([0.0, 1.0, 1.0], dtype=f64))
+        total = a_t_a[:, 0, 0].clamp_min(1e-12)
+        normal = a_t_a + _SLOPE_RIDGE * total[:, None, None] * ridge
+        normal[:, 0, 0] = torch.where(a_t_a[:, 0, 0] > 0, normal[:, 0, 0], torch.ones_like(total))
+        return torch.linalg.solve(normal, a_t_y)[:, 0].to(pts.dtype)
+    sw = design[:, :1]
+    outer = design[:, :, None] * design[:, None, :]
+    rhs = design[:, :, None] * (sw * pts[pair_pixel])[:, None, :]
+    def scatter(x):  # sum of (K, 3, 3) rows per cell (bincount: much faster than np.add.at)
+        return np.stack([np.bincount(pair_cell, weights=x[:, i, j], minlength=n_cells)
+                         for i in range(3) for j in range(3)], -1).reshape(n_cells, 3, 3)
+
+    a_t_a, a_t_y = scatter(outer), scatter(rhs)
+    total = np.maximum(a_t_a[:, 0, 0], 1e-12)
+    normal = a_t_a + _SLOPE_RIDGE * total[:, None, None] * np.diag([0.0, 1.0, 1.0])
+    normal[:, 0, 0] = np.where(a_t_a[:, 0, 0] > 0, normal[:, 0, 0], 1.0)
+    return np.linalg.solve(normal, a_t_y)[:, 0]
+
+
+__all__ = ["CELL_RULES", "assemble_partial_uv_map"]

@@ -83,15 +83,58 @@ def test_scatter_mean_rule():
     coords[:, 1, 0] = [-0.5, -0.5, -1]  # one pixel on the back panel
     depth = np.array([[0.5, 1.5], [1.0, 0.0]])
     mask = np.array([[True, True], [True, False]])
-    uv, m = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2)
+    uv, m = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2, rule="mean")
     assert m.sum() == 2 and m[0, 0, 1] and m[1, 1, 0]
     p00 = cam.unproject(np.array([[0.5, 0.5]]), np.array([0.5]), "front")[0]
     p01 = cam.unproject(np.array([[1.5, 0.5]]), np.array([1.5]), "front")[0]
     np.testing.assert_allclose(uv[0, :, 0, 1], (p00 + p01) / 2, atol=1e-6)
     # the side-0 pixel (1, 1) is ignored even if masked
     mask[1, 1] = True
-    _, m2 = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2)
+    _, m2 = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2, rule="mean")
     np.testing.assert_array_equal(m2, m)
+    # the linear rule fills the same cells; a lone pixel keeps its own point
+    uv_lin, m3 = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2)
+    np.testing.assert_array_equal(m3, m)
+    p10 = cam.unproject(np.array([[0.5, 1.5]]), np.array([1.0]), "back")[0]
+    np.testing.assert_allclose(uv_lin[1, :, 1, 0], p10, atol=1e-6)
+
+
+@pytest.mark.parametrize("perspective", [False, True], ids=["ortho", "persp"])
+def test_linear_rule_is_exact_on_a_flat_panel(perspective):
+    """A flat panel is linear in (u, v): the linear rule reads the surface at every observed cell's
+    centre exactly, boundary cells that the panel only partly covers included; the mean rule is off
+    there by up to half a cell."""
+    R, a, half = 16, 0.3, 0.8
+    v, mf, fuv, fs = pillow(h=0.0)[:4]
+    front = mf[fs > 0]  # the front panel alone (the back one coincides with it)
+    camera = frame_garment(v, 96, 96, margin=0.05)
+    if perspective:
+        camera = PerspectiveCamera(96, 96, focal=96 * 2.5 / camera.extent, center=camera.center,
+                                   z_front=2.5, z_back=-2.5)
+    obs = render_observations(camera, v, front, fuv[fs > 0], fs[fs > 0], shade=False)
+    args = obs.garment_coords[0], obs.garment_depth[0], obs.garment_mask[0]
+    lin, mask = assemble_partial_uv_map(camera, *args, resolution=R)
+    mean, mask_mean = assemble_partial_uv_map(camera, *args, resolution=R, rule="mean")
+    np.testing.assert_array_equal(mask, mask_mean)
+    cols, rows = np.meshgrid(np.arange(R), np.arange(R))
+    uc, vc = -1 + (cols + 0.5) * 2 / R, 1 - (rows + 0.5) * 2 / R
+    plane = np.stack([a * uc, 1.0 + a * vc, np.zeros_like(uc)])          # (3, R, R)
+    err_lin = np.linalg.norm(lin[0] - plane, axis=0)[mask[0]]
+    err_mean = np.linalg.norm(mean[0] - plane, axis=0)[mask[0]]
+    partly = (np.abs(uc) > half - 1 / R) | (np.abs(vc) > half - 1 / R)    # centre within half a cell of the edge
+    assert (mask[0] & partly).sum() > 20
+    cell_m = a * 2 / R
+    assert err_lin.max() < 1e-4
+    assert err_mean[partly[mask[0]]].max() > 0.2 * cell_m
+
+
+def test_cell_rule_checked():
+    camera = frame_garment(pillow()[0], 32, 32)
+    obs, _ = _render(camera)
+    with pytest.raises(ValueError, match="rule"):
+        assemble_partial_uv_map(camera, *_args(obs), resolution=16, rule="median")
+    with pytest.raises(ValueError, match="sigma_cells"):
+        assemble_partial_uv_map(camera, *_args(obs), resolution=16, sigma_cells=0.0)
 
 
 def test_torch_path_is_differentiable_and_matches():
@@ -105,7 +148,8 @@ def test_torch_path_is_differentiable_and_matches():
     assert isinstance(uv, torch.Tensor) and isinstance(mask, torch.Tensor)
     np.testing.assert_array_equal(mask.numpy(), ref_mask)
     np.testing.assert_allclose(uv.detach().numpy(), ref, atol=1e-5)
-    # front only: every filled cell's z = z_front - mean(depth of its pixels)
+    # front only: every filled cell's z = z_front - an affine mix of its pixels' depths (the plane's
+    # intercept: weights summing to one), so the gradient of the sum of z is -1 per filled cell
     d_front = torch.tensor(args[1], dtype=torch.float64, requires_grad=True)
     uv, mask = assemble_partial_uv_map(camera, args_t[0], d_front, args_t[2], resolution=16)
     uv[:, 2][mask].sum().backward()
