@@ -3,6 +3,8 @@
 Run ``python examples/make_results.py --data data/synth --split test [--per-category 20] [--jobs 2]``.
 Each configuration below is evaluated with ``dmap-evaluate`` (same configs as
 ``dmap-reconstruct``); configurations whose weights are not shipped yet are listed as skipped.
+The tables are regenerated; a hand-written section of an existing file, from its
+"## Reading these numbers" heading on, is kept as it is (update its numbers by hand).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from datetime import date
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+
+NOTES_HEADING = "## Reading these numbers"  # from here on docs/results.md is written by hand
 
 CONFIGS = [
     ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
@@ -99,7 +103,11 @@ learned pipeline (issue targets: CD under 0.5 cm and IoU over 97% per category; 
 half removed, CD within 1.5 cm and better than nearest-neighbour filling).
 
 """
-    Path(args.out).write_text(header + "\n".join(sections))
+    out = Path(args.out)
+    notes = ""  # the hand-written section of an existing file survives a rerun
+    if out.exists() and NOTES_HEADING in out.read_text():
+        notes = "\n" + out.read_text()[out.read_text().index(NOTES_HEADING):]
+    out.write_text(header + "\n".join(sections) + notes)
     print(f"wrote {args.out}")
 
 
