@@ -30,9 +30,10 @@ class PipelineSettings:
         uv_resolution: R, the resolution of the UV position maps (front and back panels).
         use_back_view: assemble U~ from the back mapping too (the paper's default); ``False`` is
             the front-only ablation.
-        uv_cell_rule: how a cell of U~ is valued from its pixels: ``"linear"`` (the local plane
-            through the pixels around the cell, read at its centre) or ``"mean"`` (the mean of its
-            own pixels' points); ``dmap.geometry.backproject``.
+        uv_cell_rule: how a cell of U~ is valued from its pixels: ``"mean"`` (the mean of its own
+            pixels' points, the default) or ``"linear"`` (the local plane through the pixels
+            around the cell, read at its centre: the more accurate U~, which pays off with an
+            accurate pattern); ``dmap.geometry.backproject``.
         uv_cell_sigma: width (cells) of the ``"linear"`` rule's weights. With ground-truth mapping
             0.25 and 0.35 are within 0.03 cm of each other and better than 0.5 or 1
             (``examples/uv_cell_rule.py``); 0.35 keeps a little more of the neighbours for
@@ -41,7 +42,7 @@ class PipelineSettings:
 
     uv_resolution: int = 64
     use_back_view: bool = True
-    uv_cell_rule: str = "linear"
+    uv_cell_rule: str = "mean"
     uv_cell_sigma: float = 0.35
 
     def __post_init__(self) -> None:

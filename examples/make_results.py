@@ -53,6 +53,12 @@ CONFIGS = [
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
       "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2"]),
+    ("U~ cells read by the local-plane rule (pipeline.uv_cell_rule=linear): nearest fill in the true panel mask, front and back observed",
+     ["garment_prior=nearest_fill", "pipeline.uv_cell_rule=linear"]),
+    ("U~ cells by the local-plane rule: nearest fill in the ISP-fitted pattern, front and back observed",
+     ["garment_prior=nearest_fill", "garment_prior.rest_from=isp", "pipeline.uv_cell_rule=linear"]),
+    ("U~ cells by the local-plane rule: DISP prior started from the skinned ISP rest garment, with the free-space term, front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_skinned", "pipeline.uv_cell_rule=linear"]),
 ]
 
 

@@ -46,7 +46,7 @@ def test_plugins_unknown_stage_one_line(cli_env):
     ("input=???", "missing required value input", 2),
     ("garment_prior=disp garment_prior.weights=???", "missing required value garment_prior.weights", 2),
     ("garment_prior=disp garment_prior.weights=/nonexistent", "no DISP weights at /nonexistent", 1),
-    ("pipeline.uv_cell_rule=median", "pipeline.uv_cell_rule is 'median'; use one of linear, mean", 1),
+    ("pipeline.uv_cell_rule=median", "pipeline.uv_cell_rule is 'median'; use one of mean, linear", 1),
 ])
 def test_bad_override_exits_nonzero_one_line_no_output(tmp_path, cli_env, override, needle, code):
     out_dir = tmp_path / "out"

@@ -7,19 +7,22 @@ giving the partial UV map ``U~`` and mask ``M~``.
 
 Which value a cell gets from its pixels (``rule``, :data:`CELL_RULES`):
 
-* ``"linear"`` (default): the surface point at the **cell centre**, from a weighted least-squares
-  plane ``X(u, v) = a + B (u - u_c, v - v_c)`` through the pixels of the cell and of its 8
-  neighbours on the same panel (Gaussian weights of the UV distance to the centre, ``sigma_cells``;
-  a tiny ridge on ``B`` turns a lone pixel into its own value and a row of pixels into a line).
-  ``a`` is the value. This is what a cell of a rasterised UV map means (``rasterize_uv_map`` and the
-  prior's training maps hold the surface at cell centres), and a cell that the garment only
-  partly covers, at the panel boundary, is extrapolated to its centre instead of taking the mean of
-  pixels that all lie on one side of it. With ground-truth mapping (12 validation garments, both
-  views, ``sigma_cells`` 0.35) the error of U~ against the true map drops from a median of
-  0.21-0.23 cm per category to 0.03-0.07 cm (95th percentile 0.8-1.0 -> 0.2-0.4 cm), and the garment
-  read from U~ on the true pattern gains 0.5-2.2% silhouette IoU (``examples/uv_cell_rule.py``,
-  ``docs/conventions.md``).
-* ``"mean"``: the mean of the 3D points of the cell's own pixels (the plain reading of the paper).
+* ``"mean"`` (default): the mean of the 3D points of the cell's own pixels (the plain reading of
+  the paper).
+* ``"linear"``: the surface point at the **cell centre**, from a weighted least-squares plane
+  ``X(u, v) = a + B (u - u_c, v - v_c)`` through the pixels of the cell and of its 8 neighbours on
+  the same panel (Gaussian weights of the UV distance to the centre, ``sigma_cells``; a tiny ridge
+  on ``B`` turns a lone pixel into its own value and a row of pixels into a line). ``a`` is the
+  value. This is what a cell of a rasterised UV map means (``rasterize_uv_map`` and the prior's
+  training maps hold the surface at cell centres): a cell that the garment only partly covers, at
+  the panel boundary, is extrapolated to its centre instead of taking the mean of pixels that all
+  lie on one side of it. With ground-truth mapping (12 validation garments, both views,
+  ``sigma_cells`` 0.35) the error of U~ against the true map drops from a median of 0.21-0.23 cm
+  per category to 0.03-0.07 cm (95th percentile 0.8-1.0 -> 0.2-0.4 cm), and the garment read from
+  U~ on the true pattern gains 0.5-2.2% silhouette IoU (``examples/uv_cell_rule.py``). It is not
+  the default because the ISP-fitted patterns are too large at observed boundaries, which the
+  inward bias of the mean happens to offset: with them the end result loses 0.1-0.9% IoU
+  (``docs/results.md``, ``docs/conventions.md``).
 
 Only observed cells get a value: the rule never adds a cell to ``M~``.
 """
@@ -32,7 +35,7 @@ import numpy as np
 
 from dmap.geometry.uvmap import SENTINEL
 
-CELL_RULES = ("linear", "mean")
+CELL_RULES = ("mean", "linear")
 _SLOPE_RIDGE = 1e-6  # guards rank-deficient cells (one pixel, one row); small enough not to bias the centre
 
 
@@ -69,7 +72,7 @@ def assemble_partial_uv_map(
     depth_back: Any = None,
     mask_back: Any = None,
     resolution: int = 64,
-    rule: str = "linear",
+    rule: str = "mean",
     sigma_cells: float = 0.35,
 ):
     """Assemble the partial UV map ``U~`` and mask ``M~`` from front and back observations.
@@ -79,9 +82,9 @@ def assemble_partial_uv_map(
     contains its ``(u, v)`` (cell ``(i, j)`` = ``floor((1 - v) R / 2)``, ``floor((u + 1) R / 2)``,
     clamped to the grid) on panel 0 if the side is ``> 0`` and panel 1 if ``< 0``; pixels with side
     exactly 0 are ignored. A cell with at least one pixel (from either view) is observed; its value
-    is given by ``rule`` (module docstring): by default the local plane through the pixels of the
-    cell and its neighbours evaluated at the cell centre, with ``rule="mean"`` the scatter-mean of
-    its own pixels' 3D points. Cells without pixels hold the sentinel ``(-1, -1, -1)`` and 0 in the
+    is given by ``rule`` (module docstring): by default the scatter-mean of its own pixels' 3D
+    points, with ``rule="linear"`` the local plane through the pixels of the cell and its
+    neighbours evaluated at the cell centre. Cells without pixels hold the sentinel ``(-1, -1, -1)`` and 0 in the
     mask.
 
     Inputs may be numpy arrays or torch tensors. With torch ``depth_*``, the result is a torch
@@ -96,7 +99,7 @@ def assemble_partial_uv_map(
         depth_back: ``(H, W)`` ``D_B^g`` (``Z - z_back``), or None.
         mask_back: ``(H, W)`` bool, or None.
         resolution: ``R`` of the UV map.
-        rule: ``"linear"`` or ``"mean"`` (:data:`CELL_RULES`).
+        rule: ``"mean"`` or ``"linear"`` (:data:`CELL_RULES`).
         sigma_cells: width (standard deviation, in cells) of the ``"linear"`` rule's weights.
 
     Returns:

@@ -93,7 +93,7 @@ def test_scatter_mean_rule():
     _, m2 = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2, rule="mean")
     np.testing.assert_array_equal(m2, m)
     # the linear rule fills the same cells; a lone pixel keeps its own point
-    uv_lin, m3 = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2)
+    uv_lin, m3 = assemble_partial_uv_map(cam, coords, depth, mask, resolution=2, rule="linear")
     np.testing.assert_array_equal(m3, m)
     p10 = cam.unproject(np.array([[0.5, 1.5]]), np.array([1.0]), "back")[0]
     np.testing.assert_allclose(uv_lin[1, :, 1, 0], p10, atol=1e-6)
@@ -113,7 +113,7 @@ def test_linear_rule_is_exact_on_a_flat_panel(perspective):
                                    z_front=2.5, z_back=-2.5)
     obs = render_observations(camera, v, front, fuv[fs > 0], fs[fs > 0], shade=False)
     args = obs.garment_coords[0], obs.garment_depth[0], obs.garment_mask[0]
-    lin, mask = assemble_partial_uv_map(camera, *args, resolution=R)
+    lin, mask = assemble_partial_uv_map(camera, *args, resolution=R, rule="linear")
     mean, mask_mean = assemble_partial_uv_map(camera, *args, resolution=R, rule="mean")
     np.testing.assert_array_equal(mask, mask_mean)
     cols, rows = np.meshgrid(np.arange(R), np.arange(R))
@@ -137,21 +137,22 @@ def test_cell_rule_checked():
         assemble_partial_uv_map(camera, *_args(obs), resolution=16, sigma_cells=0.0)
 
 
-def test_torch_path_is_differentiable_and_matches():
+@pytest.mark.parametrize("rule", ["mean", "linear"])
+def test_torch_path_is_differentiable_and_matches(rule):
     camera = frame_garment(pillow()[0], 64, 64)
     obs, _ = _render(camera)
     args = list(_args(obs))
-    ref, ref_mask = assemble_partial_uv_map(camera, *args, resolution=16)
+    ref, ref_mask = assemble_partial_uv_map(camera, *args, resolution=16, rule=rule)
     args_t = [torch.tensor(a) for a in args]
     args_t[1] = args_t[1].to(torch.float64)
-    uv, mask = assemble_partial_uv_map(camera, *args_t, resolution=16)
+    uv, mask = assemble_partial_uv_map(camera, *args_t, resolution=16, rule=rule)
     assert isinstance(uv, torch.Tensor) and isinstance(mask, torch.Tensor)
     np.testing.assert_array_equal(mask.numpy(), ref_mask)
     np.testing.assert_allclose(uv.detach().numpy(), ref, atol=1e-5)
     # front only: every filled cell's z = z_front - an affine mix of its pixels' depths (the plane's
     # intercept: weights summing to one), so the gradient of the sum of z is -1 per filled cell
     d_front = torch.tensor(args[1], dtype=torch.float64, requires_grad=True)
-    uv, mask = assemble_partial_uv_map(camera, args_t[0], d_front, args_t[2], resolution=16)
+    uv, mask = assemble_partial_uv_map(camera, args_t[0], d_front, args_t[2], resolution=16, rule=rule)
     uv[:, 2][mask].sum().backward()
     g = d_front.grad.numpy()
     assert g[obs.garment_mask[0]].sum() == pytest.approx(-mask.sum().item())
