@@ -170,7 +170,7 @@ def assemble_partial_uv_map(
         pts = torch.cat(points)
         if rule == "linear":
             value = _plane_values(torch.as_tensor(pair_cell), torch.as_tensor(pair_pixel),
-                                  torch.as_tensor(design, dtype=pts.dtype), pts, n_cells)
+                                  torch.as_tensor(design, dtype=torch.float64), pts, n_cells)
         else:
             idx = torch.as_tensor(cell)
             sums = torch.zeros(n_cells, 3, dtype=pts.dtype).index_add(0, idx, pts)
@@ -249,6 +249,7 @@ def _plane_values(pair_cell, pair_pixel, design, pts, n_cells: int):
     sw = design[:, :1]
     outer = design[:, :, None] * design[:, None, :]
     rhs = design[:, :, None] * (sw * pts[pair_pixel])[:, None, :]
+
     def scatter(x):  # sum of (K, 3, 3) rows per cell (bincount: much faster than np.add.at)
         return np.stack([np.bincount(pair_cell, weights=x[:, i, j], minlength=n_cells)
                          for i in range(3) for j in range(3)], -1).reshape(n_cells, 3, 3)
