@@ -110,9 +110,8 @@ half removed, CD within 1.5 cm and better than nearest-neighbour filling).
 
 """
     out = Path(args.out)
-    notes = ""  # the hand-written section of an existing file survives a rerun
-    if out.exists() and NOTES_HEADING in out.read_text():
-        notes = "\n" + out.read_text()[out.read_text().index(NOTES_HEADING):]
+    old = out.read_text() if out.exists() else ""
+    notes = "\n" + old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""  # hand-written, kept
     out.write_text(header + "\n".join(sections) + notes)
     print(f"wrote {args.out}")
 

@@ -162,103 +162,68 @@ def assemble_partial_uv_map(
     count = np.bincount(cell, minlength=n_cells)
     filled = count > 0
     partial_mask = filled.reshape(2, R, R)
-    if rule == "linear":
-        pair_cell, pair_pixel, design = _plane_design(np.concatenate(uvs), cell, filled, R, sigma_cells)
+    # Either rule makes each cell a fixed weighted sum of pixel points, the weights depending on the
+    # pixels' (u, v) only: one scatter for numpy and torch (differentiable in the points).
+    pair_cell, pair_pixel, weight = _cell_weights(rule, np.concatenate(uvs), cell, count, filled, R, sigma_cells)
     if use_torch:
         import torch
 
         pts = torch.cat(points)
-        if rule == "linear":
-            value = _plane_values(torch.as_tensor(pair_cell), torch.as_tensor(pair_pixel),
-                                  torch.as_tensor(design, dtype=torch.float64), pts, n_cells)
-        else:
-            idx = torch.as_tensor(cell)
-            sums = torch.zeros(n_cells, 3, dtype=pts.dtype).index_add(0, idx, pts)
-            value = sums / torch.as_tensor(np.maximum(count, 1), dtype=pts.dtype)[:, None]
+        w = torch.as_tensor(weight, dtype=pts.dtype)[:, None]
+        value = torch.zeros(n_cells, 3, dtype=pts.dtype).index_add(
+            0, torch.as_tensor(pair_cell), w * pts[torch.as_tensor(pair_pixel)])
         out = torch.where(torch.as_tensor(filled)[:, None], value, torch.full_like(value, SENTINEL))
         uv = out.reshape(2, R, R, 3).permute(0, 3, 1, 2).to(torch.float32)
         return uv, torch.as_tensor(partial_mask)
-    pts = np.concatenate(points)
-    if rule == "linear":
-        value = _plane_values(pair_cell, pair_pixel, design, pts, n_cells)
-    else:
-        sums = np.stack([np.bincount(cell, weights=pts[:, k], minlength=n_cells) for k in range(3)], -1)
-        value = sums / np.maximum(count, 1)[:, None]
+    pts = np.concatenate(points)[pair_pixel]
+    value = np.stack([np.bincount(pair_cell, weights=weight * pts[:, k], minlength=n_cells) for k in range(3)], -1)
     value = np.where(filled[:, None], value, SENTINEL)
     uv = value.reshape(2, R, R, 3).transpose(0, 3, 1, 2).astype(np.float32)
     return uv, partial_mask
 
 
-def _plane_design(uv: np.ndarray, cell: np.ndarray, filled: np.ndarray, R: int, sigma: float):
-    """Pixel-cell pairs of the ``"linear"`` rule and their weighted design rows.
+def _cell_weights(rule: str, uv: np.ndarray, cell: np.ndarray, count: np.ndarray, filled: np.ndarray,
+                  R: int, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel-cell pairs and the weight of each pixel's point in its cell's value.
 
-    Every pixel is paired with its own cell and the observed cells among its 8 neighbours (same
-    panel). Offsets are in cells, from the cell centre to the pixel's ``(u, v)``.
+    ``"mean"``: each pixel in its own cell with weight ``1 / count``. ``"linear"``: each pixel with
+    its own cell and the observed cells among its 8 neighbours (same panel); the weights are the
+    row of the weighted least-squares solve that gives the plane's value at the cell centre
+    (offsets in cells), so they sum to one per cell.
 
     Args:
-        uv: ``(N, 2)`` pixel pattern coordinates; cell: ``(N,)`` flat cell index of each pixel;
-        filled: ``(2 R^2,)`` observed cells; R: resolution; sigma: weight width (cells).
+        rule: :data:`CELL_RULES`; uv: ``(N, 2)`` pixel pattern coordinates; cell: ``(N,)`` flat
+            cell index of each pixel; count: ``(2 R^2,)`` pixels per cell; filled: ``count > 0``;
+            R: resolution; sigma: weight width (cells).
 
     Returns:
-        ``pair_cell (K,)``, ``pair_pixel (K,)`` and ``design (K, 3)`` = ``sqrt(w) (1, du, dv)``.
+        ``pair_cell (K,)``, ``pair_pixel (K,)``, ``weight (K,) float64``.
     """
+    if rule == "mean":
+        return cell, np.arange(len(cell)), 1.0 / count[cell]
     panel, rem = np.divmod(cell, R * R)
     ci, cj = np.divmod(rem, R)
     d = np.arange(-1, 2)
-    di = np.repeat(d, 3)[None]
-    dj = np.tile(d, 3)[None]
-    ni, nj = ci[:, None] + di, cj[:, None] + dj                          # (N, 9)
+    ni, nj = ci[:, None] + np.repeat(d, 3)[None], cj[:, None] + np.tile(d, 3)[None]   # (N, 9)
     inside = (ni >= 0) & (ni < R) & (nj >= 0) & (nj < R)
     flat = panel[:, None] * R * R + np.clip(ni, 0, R - 1) * R + np.clip(nj, 0, R - 1)
     ok = inside & filled[flat]
     pixel = np.broadcast_to(np.arange(len(cell))[:, None], ok.shape)[ok]
     pair_cell = flat[ok]
-    # cell centre (u_c, v_c) of row i, column j: u = -1 + (j + 0.5) 2 / R, v = 1 - (i + 0.5) 2 / R
+    # offsets from the centre (u_c, v_c) of row i, column j: u = -1 + (j + 0.5) 2 / R, v = 1 - (i + 0.5) 2 / R
     du = (uv[pixel, 0] + 1.0) * R / 2.0 - (nj[ok] + 0.5)
-    dv = (1.0 - uv[pixel, 1]) * R / 2.0 - (ni[ok] + 0.5)
-    sw = np.exp(-(du ** 2 + dv ** 2) / (4.0 * sigma ** 2))               # sqrt of exp(-r^2 / 2 s^2)
-    design = sw[:, None] * np.stack([np.ones_like(du), du, -dv], -1)      # columns: 1, du, dv (v up)
-    return pair_cell, pixel, design
-
-
-def _plane_values(pair_cell, pair_pixel, design, pts, n_cells: int):
-    """Weighted least-squares plane per cell, evaluated at the centre (numpy or torch).
-
-    Args:
-        pair_cell, pair_pixel: ``(K,)`` indices; design: ``(K, 3)`` ``sqrt(w) (1, du, dv)``;
-        pts: ``(N, 3)`` pixel points; n_cells: number of cells.
-
-    Returns:
-        ``(n_cells, 3)``: the plane's offset ``a`` (zero for cells without pairs).
-    """
-    if _is_torch(pts):
-        import torch
-
-        f64 = torch.float64  # the normal matrices of one-row cells are near singular
-        design = design.to(f64)
-        sw = design[:, :1]
-        a_t_a = torch.zeros(n_cells, 3, 3, dtype=f64).index_add(
-            0, pair_cell, design[:, :, None] * design[:, None, :])
-        a_t_y = torch.zeros(n_cells, 3, 3, dtype=f64).index_add(
-            0, pair_cell, design[:, :, None] * (sw * pts[pair_pixel].to(f64))[:, None, :])
-        ridge = torch.diag(torch.tensor([0.0, 1.0, 1.0], dtype=f64))
-        total = a_t_a[:, 0, 0].clamp_min(1e-12)
-        normal = a_t_a + _SLOPE_RIDGE * total[:, None, None] * ridge
-        normal[:, 0, 0] = torch.where(a_t_a[:, 0, 0] > 0, normal[:, 0, 0], torch.ones_like(total))
-        return torch.linalg.solve(normal, a_t_y)[:, 0].to(pts.dtype)
-    sw = design[:, :1]
-    outer = design[:, :, None] * design[:, None, :]
-    rhs = design[:, :, None] * (sw * pts[pair_pixel])[:, None, :]
-
-    def scatter(x):  # sum of (K, 3, 3) rows per cell (bincount: much faster than np.add.at)
-        return np.stack([np.bincount(pair_cell, weights=x[:, i, j], minlength=n_cells)
-                         for i in range(3) for j in range(3)], -1).reshape(n_cells, 3, 3)
-
-    a_t_a, a_t_y = scatter(outer), scatter(rhs)
-    total = np.maximum(a_t_a[:, 0, 0], 1e-12)
-    normal = a_t_a + _SLOPE_RIDGE * total[:, None, None] * np.diag([0.0, 1.0, 1.0])
-    normal[:, 0, 0] = np.where(a_t_a[:, 0, 0] > 0, normal[:, 0, 0], 1.0)
-    return np.linalg.solve(normal, a_t_y)[:, 0]
+    dv = (uv[pixel, 1] - 1.0) * R / 2.0 + (ni[ok] + 0.5)
+    w = np.exp(-(du ** 2 + dv ** 2) / (2.0 * sigma ** 2))
+    a = np.stack([np.ones_like(du), du, dv], -1)                                     # (K, 3)
+    outer = w[:, None, None] * a[:, :, None] * a[:, None, :]
+    normal = np.stack([np.bincount(pair_cell, weights=outer[:, i, j], minlength=len(filled))
+                       for i in range(3) for j in range(3)], -1).reshape(-1, 3, 3)
+    total = normal[:, 0, 0].copy()
+    normal += _SLOPE_RIDGE * total[:, None, None] * np.diag([0.0, 1.0, 1.0])
+    normal[total == 0] = np.eye(3)                                                   # cells without pixels
+    e0 = np.broadcast_to(np.eye(3)[:, :1], (len(normal), 3, 1))
+    first_row = np.linalg.solve(normal, e0)[..., 0]                                  # N^-1 e_0 (N symmetric)
+    return pair_cell, pixel, w * np.einsum("ki,ki->k", a, first_row[pair_cell])
 
 
 __all__ = ["CELL_RULES", "assemble_partial_uv_map"]
