@@ -185,7 +185,19 @@ class UVNormaliser:
         """Inverse of :meth:`to_dict`."""
         return cls(tuple(tuple(c) for c in data["centre"]), tuple(data["scale"]))
 
-    def _stats(self, category: torch.Tensor | int, like: torch.Tensor, ndim_after: int):
+    def stats(self, category: torch.Tensor | int, like: torch.Tensor, ndim_after: int = 2
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Centre and scale of a category, shaped to broadcast against positions.
+
+        Args:
+            category: category index (int, or a tensor of indices ``(...)``).
+            like: a tensor whose dtype and device the result takes.
+            ndim_after: trailing axes after the xyz axis (2 for ``(3, R, R)`` or ``(3, R, 2R)``).
+
+        Returns:
+            ``centre (..., 3, 1...)`` and ``scale (..., 1, 1...)`` in metres, with ``ndim_after``
+            trailing singleton axes; ``positions = normalised * scale + centre``.
+        """
         cat = torch.as_tensor(category, dtype=torch.long)
         centre = torch.tensor(self.centre, dtype=like.dtype, device=like.device)[cat]  # (..., 3)
         scale = torch.tensor(self.scale, dtype=like.dtype, device=like.device)[cat]  # (...)
@@ -208,7 +220,7 @@ class UVNormaliser:
         """
         uv = _as_tensor(uv_map)
         m = _as_tensor(mask, None).bool()
-        centre, scale = self._stats(category, uv, 2)
+        centre, scale = self.stats(category, uv, 2)
         if centre.ndim > 3:  # batch dims: insert the panel axis
             centre, scale = centre.unsqueeze(-4), scale.unsqueeze(-4)
         pos = (uv - centre) / scale
@@ -232,7 +244,7 @@ class UVNormaliser:
         panels = network_to_uv_layout(x)  # (..., 2, 4, R, R)
         pos, mch = panels[..., :3, :, :], panels[..., 3, :, :]
         m = mch > 0 if mask is None else _as_tensor(mask, None).bool().to(x.device)
-        centre, scale = self._stats(category, x, 2)
+        centre, scale = self.stats(category, x, 2)
         if centre.ndim > 3:
             centre, scale = centre.unsqueeze(-4), scale.unsqueeze(-4)
         uv = pos * scale + centre
@@ -241,7 +253,7 @@ class UVNormaliser:
 
     def normalise_positions(self, uv_map: torch.Tensor, category: int) -> torch.Tensor:
         """``(uv_map - centre) / scale`` for ``(2, 3, R, R)`` maps (no sentinel handling)."""
-        centre, scale = self._stats(category, uv_map, 2)
+        centre, scale = self.stats(category, uv_map, 2)
         return (uv_map - centre) / scale
 
 
@@ -431,7 +443,7 @@ class DISPGuidance:
         Returns:
             ``(B,)``.
         """
-        centre, scale = self.normaliser._stats(self.category, x0_hat, 2)  # (3, 1, 1), (1, 1, 1)
+        centre, scale = self.normaliser.stats(self.category, x0_hat, 2)  # (3, 1, 1), (1, 1, 1)
         pos = x0_hat[:, :3] * scale + centre + self.base.to(x0_hat)  # (B, 3, R, 2R) prior frame, metres
         cells = self.silhouette_cells.to(x0_hat.device)
         pts = pos.permute(0, 2, 3, 1)[:, cells]  # (B, n, 3)

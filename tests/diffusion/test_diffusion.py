@@ -191,6 +191,17 @@ class TestGuidance:
         y = torch.randn(2, 5, R, 2 * R)
         torch.testing.assert_close(uv_to_network_layout(network_to_uv_layout(y)), y)
 
+    def test_normaliser_stats_are_the_encoding(self):
+        norm = UVNormaliser(centre=((0.0, 1.0, 2.0), (-1.0, 0.5, 0.0)), scale=(0.5, 2.0))
+        like = torch.zeros(1, dtype=torch.float64)
+        centre, scale = norm.stats(1, like)
+        assert centre.shape == (3, 1, 1) and scale.shape == (1, 1, 1) and centre.dtype == torch.float64
+        uv = torch.rand(2, 3, R, R, dtype=torch.float64)
+        torch.testing.assert_close(norm.normalise_positions(uv, 1), (uv - centre) / scale)
+        centre_b, scale_b = norm.stats(torch.tensor([0, 1]), like, ndim_after=1)
+        assert centre_b.shape == (2, 3, 1) and scale_b.shape == (2, 1, 1)
+        assert float(scale_b[0]) == 0.5 and centre_b[1, :, 0].tolist() == [-1.0, 0.5, 0.0]
+
     def test_all_nan_partial_raises(self):
         _, mask = toy_maps(1, 0)
         with pytest.raises(ValueError, match="no finite cell"):
