@@ -98,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="latent-fit iteration counts timed alone")
     p.add_argument("--iterations", type=int, default=None,
                    help="latent-fit iterations in the sampler rows (default: DISPConfig's)")
-    p.add_argument("--grid-resolution", type=int, default=64, help="DISP rest-mesh grid")
+    p.add_argument("--grid-resolution", type=int, default=None,
+                   help="DISP rest-mesh grid (default: DISPConfig's; the tables in docs/benchmarks.md used 64)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="any other DISPConfig field, e.g. --set keep_observed=true (repeatable)")
     p.add_argument("--modes", nargs="+", default=[g for g, _ in GUIDANCE], choices=[g for g, _ in GUIDANCE],
@@ -124,6 +125,8 @@ def main(argv: Sequence[str] | None = None) -> str:
     config_class = registry.get("garment_prior", "disp").config_class
     if args.iterations is None:
         args.iterations = config_class().iterations
+    if args.grid_resolution is None:
+        args.grid_resolution = config_class().grid_resolution
     extra = parse_settings(config_class, args.settings)
     base = config_class(
         name="disp", weights=str(args.weights), iterations=args.iterations, **extra,

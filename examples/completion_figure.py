@@ -164,7 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DISP latent-fit iterations (default: DISPConfig's)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="any other DISPConfig field, e.g. --set start=nearest_fill (repeatable)")
-    p.add_argument("--grid-resolution", type=int, default=64, help="DISP rest-mesh grid")
+    p.add_argument("--grid-resolution", type=int, default=None,
+                   help="DISP rest-mesh grid (default: DISPConfig's; the figure in docs/ was made with 64)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
@@ -195,7 +196,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     config_class = default_registry().get("garment_prior", "disp").config_class
     extra = parse_settings(config_class, args.settings)
     defaults = config_class()
-    for key, field in (("iterations", "iterations"), ("steps", "steps"), ("guidance", "guidance_mode")):
+    for key, field in (("iterations", "iterations"), ("steps", "steps"), ("guidance", "guidance_mode"),
+                       ("grid_resolution", "grid_resolution")):
         if getattr(args, key) is None:
             setattr(args, key, getattr(defaults, field))
     prior = disp_prior(args.weights, iterations=args.iterations, grid_resolution=args.grid_resolution,

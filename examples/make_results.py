@@ -5,6 +5,9 @@ Each configuration below is evaluated with ``dmap-evaluate`` (same configs as
 ``dmap-reconstruct``); configurations whose weights are not shipped yet are listed as skipped.
 The tables are regenerated; a hand-written section of an existing file, from its
 "## Reading these numbers" heading on, is kept as it is (update its numbers by hand).
+``--only TEXT`` (repeatable) re-evaluates only the rows whose title contains one of the texts and
+copies every other table from the existing file (a row it does not have yet is evaluated); the
+header then names the rows of the last run.
 """
 
 from __future__ import annotations
@@ -52,7 +55,12 @@ CONFIGS = [
      ["garment_prior=disp", "experiment=disp_from_skinned"]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
-      "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2"]),
+      "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2",
+      "garment_prior.grid_resolution=128"]),
+    ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128): DISP prior started from the skinned ISP rest garment, front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.grid_resolution=64"]),
+    ("Rest-mesh grid 128: DISP prior (the paper's completion from noise), front and back observed",
+     ["garment_prior=disp", "garment_prior.grid_resolution=128"]),
     ("U~ cells read by the local-plane rule (pipeline.uv_cell_rule=linear): nearest fill in the true panel mask, front and back observed",
      ["garment_prior=nearest_fill", "pipeline.uv_cell_rule=linear"]),
     ("U~ cells by the local-plane rule: nearest fill in the ISP-fitted pattern, front and back observed",
@@ -70,11 +78,18 @@ def main() -> None:
     parser.add_argument("--out", default=str(REPO / "docs" / "results.md"))
     parser.add_argument("--jobs", type=int, default=1,
                         help="rows evaluated at once (each with one torch thread when > 1)")
+    parser.add_argument("--only", action="append", default=[], metavar="TEXT",
+                        help="re-evaluate only rows whose title contains TEXT (repeatable); keep the others")
     args = parser.parse_args()
+    out = Path(args.out)
+    old = out.read_text() if out.exists() else ""
+    kept = previous_sections(old)
     exe = str(Path(sys.executable).parent / "dmap-evaluate")
 
     def evaluate(row: tuple[str, list[str]]) -> str:
         title, overrides = row
+        if args.only and not any(t in title for t in args.only) and title in kept:
+            return kept[title]
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [exe, "--data", args.data, "--split", args.split, "--out", tmp, "--title", title]
             if args.per_category:
@@ -107,13 +122,25 @@ stages (segmentation, normals, body, back normals, mapping) are ground-truth ora
 here, so these rows measure the garment prior and completion alone: the upper bound of the
 learned pipeline (issue targets: CD under 0.5 cm and IoU over 97% per category; with the back
 half removed, CD within 1.5 cm and better than nearest-neighbour filling).
-
 """
-    out = Path(args.out)
-    old = out.read_text() if out.exists() else ""
+    if args.only:
+        header += (f"The last run (`--only` {', '.join(repr(t) for t in args.only)}) re-evaluated the rows "
+                   "whose titles contain those texts; the other tables are from the run before, "
+                   "with the same bundle and data.\n")
+    header += "\n"
     notes = "\n" + old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""  # hand-written, kept
     out.write_text(header + "\n".join(sections) + notes)
     print(f"wrote {args.out}")
+
+
+def previous_sections(text: str) -> dict[str, str]:
+    """The tables of an existing results file, ``{title: section text}`` (``### title`` to the next)."""
+    body = text.split(NOTES_HEADING)[0]
+    sections = {}
+    for chunk in body.split("\n### ")[1:]:
+        title = chunk.split("\n", 1)[0].strip()
+        sections[title] = "### " + chunk.rstrip("\n") + "\n"
+    return sections
 
 
 if __name__ == "__main__":

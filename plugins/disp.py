@@ -70,7 +70,15 @@ class DISPConfig:
         lambda_z: weight of ``||z||_2`` in Eq. (z).
         init: start of the latent fit: ``"mean"`` (mean training latent), ``"iou"`` or
             ``"objective"`` (best training latent by mask IoU / by Eq. (z)).
-        grid_resolution: cells per side of the UV grid that is clipped into ``G_rest``.
+        grid_resolution: cells per side of the UV grid that is clipped into ``G_rest``. The
+            posed mesh reads U^ at these vertices, so the grid sets how finely the mesh follows the
+            R x R map and the panel outline (the SDF's zero level). A finer grid pays off when U^
+            is accurate and hurts when it is noisy: with ``disp-v4`` and the true mapping, the
+            skinned start (``experiment=disp_from_skinned``, which sets 128) gains silhouette IoU
+            and CD at 128 against 64, while the completion from noise (this default) loses normal
+            consistency, its cell-to-cell noise no longer averaged by coarse vertices
+            (``docs/results.md`` has both). Rest meshes at 128 have 2.5-10k vertices (the
+            simulated garments about 2k), at 64 0.7-2.7k; 192 was no better than 128.
         sampler: ``"ddim"`` or ``"ddpm"``.
         steps: sampler steps (network evaluations).
         eta: DDIM stochasticity (0 = deterministic, 1 = the DDPM posterior noise on the

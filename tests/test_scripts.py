@@ -135,3 +135,16 @@ def test_parse_settings_types_values_and_rejects_unknown_keys():
                         ("steps", "KEY=VALUE")):
         with pytest.raises(ConfigError, match=needle):
             parse_settings(DISPConfig, [bad])
+
+
+def test_make_results_keeps_the_tables_it_does_not_rerun():
+    script = _load("examples/make_results.py")
+    text = ("# Results\n\nheader\n\n### Row A\n\n| a |\n\n`cmd a`\n\n### Row B\n\n| b |\n\n`cmd b`\n\n"
+            f"{script.NOTES_HEADING}\n\n- ### not a table\n")
+    kept = script.previous_sections(text)
+    assert list(kept) == ["Row A", "Row B"]
+    assert kept["Row A"] == "### Row A\n\n| a |\n\n`cmd a`\n"
+    assert kept["Row B"] == "### Row B\n\n| b |\n\n`cmd b`\n"
+    assert script.previous_sections("") == {}
+    titles = [title for title, _ in script.CONFIGS]
+    assert len(set(titles)) == len(titles)  # --only and the kept tables are keyed by title

@@ -3,10 +3,12 @@
 # G_rest (from the latent fit) is skinned to the body estimate, rasterised into the panel mask M,
 # moved smoothly onto U~ where U~ is observed (dmap.geometry.uvmap.blend_observations), noised to
 # strength * T and denoised with the same guidance (SDEdit) plus the free-space term of
-# experiment=disp_free_space; afterwards the observed cells of U^ are set to U~.
+# experiment=disp_free_space; afterwards the observed cells of U^ are set to U~. G_rest is meshed on a
+# 128 x 128 grid (the default 64 averages away detail that this accurate U^ has; docs/results.md).
 # docs/results.md measures it against the nearest fill and the ISP baseline.
 garment_prior:
   start: skinned_rest
   strength: 0.05
   keep_observed: true
   silhouette_weight: 2.0
+  grid_resolution: 128
