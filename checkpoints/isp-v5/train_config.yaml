@@ -1,0 +1,77 @@
+task: isp
+out_dir: runs/isp-v5
+steps: 12000
+seed: 0
+device: auto
+threads: 2
+resume: true
+progress: false
+data:
+  root: data/synth
+  categories:
+  - skirt
+  - trousers
+  - shirt
+  - open_shirt
+  split: train
+  uv_resolution: 64
+  sample_list: null
+isp:
+  steps: 20000
+  extra_patterns_per_category: 256
+  latent_dim: 32
+  width: 256
+  depth: 5
+  num_frequencies: 6
+  category_embedding_dim: 8
+  garments_per_step: 8
+  points_per_garment: 1024
+  atlas_points_per_garment: 512
+  atlas_jitter: 1.0
+  pool_size: 16384
+  weight_sdf: 1.0
+  weight_label: 0.05
+  weight_atlas: 1.0
+  lambda_latent: 0.0001
+  lr_net: 0.0005
+  lr_latent: 0.002
+  lr_decay_final: 0.1
+  log_every: 50
+  checkpoint_every: 500
+  iou_garments_per_category: 32
+  rest_anchor: joint
+  init_from: /work/main/plugins/assets/weights/disp-v4/isp.safetensors
+  atlas_only: false
+prior:
+  steps: 10000
+  frame: body
+  target: position
+  skin_k: 8
+  skin_smoothing: 50
+  block_out_channels:
+  - 32
+  - 64
+  - 128
+  - 128
+  layers_per_block: 1
+  attention_levels: 1
+  norm_num_groups: 32
+  attention_head_dim: 8
+  dropout: 0.0
+  batch_size: 16
+  lr: 0.0002
+  weight_decay: 0.01
+  warmup_steps: 100
+  grad_clip: 1.0
+  ema_decay: 0.999
+  num_train_timesteps: 1000
+  beta_schedule: linear
+  log_every: 10
+  checkpoint_every: 250
+  num_workers: 0
+bundle:
+  name: disp-local
+  isp_run: null
+  prior_run: null
+  prior_weights: ema
+  prior_dtype: float16
