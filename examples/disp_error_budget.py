@@ -22,7 +22,7 @@ For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in 
   (``prior.target=residual``) is given its own target, U minus the sample's simulated rest garment
   skinned to its body, so the error is in centimetres of position either way.
 
-Prints one line per sample and the medians; ``--json`` writes the numbers.
+Prints one line per sample, the medians per category and overall; ``--json`` writes the numbers.
 """
 
 from __future__ import annotations
@@ -131,11 +131,30 @@ def main(argv: Sequence[str] | None = None) -> dict:
                                for k in ("chamfer_cm", "normal_consistency", "dihedral_deg", "true_dihedral_deg")},
                "median_prior_position_error_cm": {str(t): med(lambda r, t=t: r["prior"][str(t)]["position_error_cm"])
                                                   for t in TIMESTEPS},
+               "per_category": per_category(rows),
                "samples": rows}
+    for cat, m in summary["per_category"].items():
+        print(f"{cat} ({m['n']}): median M IoU {m['panel_iou']:.3f}, true U on the true mesh IoU "
+              f"{m['true_uv_on_true_mesh_iou']:.3f}, true U on the ISP mesh IoU {m['true_uv_on_isp_mesh_iou']:.3f} "
+              f"CD {m['true_uv_on_isp_mesh_chamfer_cm']:.2f} cm")
     print(json.dumps({k: v for k, v in summary.items() if k != "samples"}))
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def per_category(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """Medians per category of the mask IoU and of the two true-U garments' IoU and CD."""
+    out: dict[str, dict[str, float]] = {}
+    for cat in dict.fromkeys(r["sample"].split("/")[0] for r in rows):
+        mine = [r for r in rows if r["sample"].split("/")[0] == cat]
+        out[cat] = {"n": len(mine),
+                    "panel_iou": float(np.median([r["panel_iou"] for r in mine])),
+                    "true_uv_on_true_mesh_iou": float(np.median([r["true_uv_on_true_mesh"]["iou"] for r in mine])),
+                    "true_uv_on_isp_mesh_iou": float(np.median([r["true_uv_on_isp_mesh"]["iou"] for r in mine])),
+                    "true_uv_on_isp_mesh_chamfer_cm": float(np.median([r["true_uv_on_isp_mesh"]["chamfer_cm"]
+                                                                       for r in mine]))}
+    return out
 
 
 if __name__ == "__main__":

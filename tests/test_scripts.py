@@ -68,6 +68,9 @@ def test_disp_error_budget(bundle, tmp_path):
     assert summary["n"] == 4 and json.loads(out.read_text())["n"] == 4
     assert 0 <= summary["median_panel_iou"] <= 1
     assert _finite(summary["median_true_uv_on_isp_mesh"]["chamfer_cm"])
+    per = summary["per_category"]
+    assert sum(m["n"] for m in per.values()) == 4
+    assert all(0 <= m["true_uv_on_isp_mesh_iou"] <= 1 and 0 <= m["panel_iou"] <= 1 for m in per.values())
     errors = summary["median_prior_position_error_cm"]
     assert set(errors) == {"50", "200", "500", "800"} and all(_finite(v) and v >= 0 for v in errors.values())
 
