@@ -3,7 +3,7 @@ out_dir: runs/isp-v5
 steps: 12000
 seed: 0
 device: auto
-threads: 2
+threads: 1
 resume: true
 progress: false
 data:
@@ -40,7 +40,7 @@ isp:
   checkpoint_every: 500
   iou_garments_per_category: 32
   rest_anchor: joint
-  init_from: /work/main/plugins/assets/weights/disp-v4/isp.safetensors
+  init_from: plugins/assets/weights/disp-v4/isp.safetensors
   atlas_only: false
 prior:
   steps: 10000
