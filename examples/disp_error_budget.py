@@ -145,16 +145,15 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 def per_category(rows: list[dict]) -> dict[str, dict[str, float]]:
     """Medians per category of the mask IoU and of the two true-U garments' IoU and CD."""
-    out: dict[str, dict[str, float]] = {}
-    for cat in dict.fromkeys(r["sample"].split("/")[0] for r in rows):
-        mine = [r for r in rows if r["sample"].split("/")[0] == cat]
-        out[cat] = {"n": len(mine),
-                    "panel_iou": float(np.median([r["panel_iou"] for r in mine])),
-                    "true_uv_on_true_mesh_iou": float(np.median([r["true_uv_on_true_mesh"]["iou"] for r in mine])),
-                    "true_uv_on_isp_mesh_iou": float(np.median([r["true_uv_on_isp_mesh"]["iou"] for r in mine])),
-                    "true_uv_on_isp_mesh_chamfer_cm": float(np.median([r["true_uv_on_isp_mesh"]["chamfer_cm"]
-                                                                       for r in mine]))}
-    return out
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(r["sample"].split("/")[0], []).append(r)
+    fields = {"panel_iou": lambda r: r["panel_iou"],
+              "true_uv_on_true_mesh_iou": lambda r: r["true_uv_on_true_mesh"]["iou"],
+              "true_uv_on_isp_mesh_iou": lambda r: r["true_uv_on_isp_mesh"]["iou"],
+              "true_uv_on_isp_mesh_chamfer_cm": lambda r: r["true_uv_on_isp_mesh"]["chamfer_cm"]}
+    return {cat: {"n": len(mine), **{k: float(np.median([get(r) for r in mine])) for k, get in fields.items()}}
+            for cat, mine in groups.items()}
 
 
 if __name__ == "__main__":
