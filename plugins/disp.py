@@ -77,8 +77,8 @@ class DISPConfig:
             skinned start (``experiment=disp_from_skinned``, which sets 128) gains silhouette IoU
             and CD at 128 against 64, while the completion from noise (this default) loses normal
             consistency, its cell-to-cell noise no longer averaged by coarse vertices
-            (``docs/results.md`` has both). Rest meshes at 128 have 2.5-10k vertices (the
-            simulated garments about 2k), at 64 0.7-2.7k; 192 was no better than 128.
+            (``docs/results.md`` has both). Twice the grid per side gives about four times the
+            vertices.
         sampler: ``"ddim"`` or ``"ddpm"``.
         steps: sampler steps (network evaluations).
         eta: DDIM stochasticity (0 = deterministic, 1 = the DDPM posterior noise on the
