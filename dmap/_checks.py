@@ -28,6 +28,11 @@ def dtype_name(array: Any) -> str:
     return name.replace("torch.", "")
 
 
+def is_torch(value: Any) -> bool:
+    """Whether ``value`` is a torch tensor, without importing torch if it is not loaded."""
+    return type(value).__module__.startswith("torch")
+
+
 def is_array(value: Any) -> bool:
     """True for NumPy arrays and torch tensors."""
     return hasattr(value, "shape") and hasattr(value, "dtype")

@@ -25,6 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 NOTES_HEADING = "## Reading these numbers"  # from here on docs/results.md is written by hand
 
+NO_CARVING = ["garment_prior.carve_distance=0", "garment_prior.hinge_margin=0"]  # disp_from_skinned before carving
+
 CONFIGS = [
     ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
     ("Completion baseline: nearest-neighbour fill of U~ in the true panel mask, front and back observed",
@@ -56,17 +58,19 @@ CONFIGS = [
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
       "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2",
-      "garment_prior.grid_resolution=128"]),
-    ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128): DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.grid_resolution=64"]),
+      "garment_prior.grid_resolution=128", "garment_prior.hinge_margin=0.0156", "garment_prior.carve_distance=0.005"]),
+    ("Without silhouette carving and hinge margin: DISP prior started from the skinned ISP rest garment, front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_skinned", *NO_CARVING]),
+    ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128), without carving and margin: DISP prior started from the skinned ISP rest garment, front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.grid_resolution=64", *NO_CARVING]),
     ("Rest-mesh grid 128: DISP prior (the paper's completion from noise), front and back observed",
      ["garment_prior=disp", "garment_prior.grid_resolution=128"]),
     ("U~ cells read by the local-plane rule (pipeline.uv_cell_rule=linear): nearest fill in the true panel mask, front and back observed",
      ["garment_prior=nearest_fill", "pipeline.uv_cell_rule=linear"]),
     ("U~ cells by the local-plane rule: nearest fill in the ISP-fitted pattern, front and back observed",
      ["garment_prior=nearest_fill", "garment_prior.rest_from=isp", "pipeline.uv_cell_rule=linear"]),
-    ("U~ cells by the local-plane rule: DISP prior started from the skinned ISP rest garment, with the free-space term, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "pipeline.uv_cell_rule=linear"]),
+    ("U~ cells by the local-plane rule: DISP prior started from the skinned ISP rest garment, with the free-space term, without carving and margin, front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_skinned", "pipeline.uv_cell_rule=linear", *NO_CARVING]),
 ]
 
 

@@ -11,6 +11,9 @@ model ``epsilon_theta`` over UV position maps (posed garment). Fitting it to the
 3. **UV completion** -- ``U^``: reverse diffusion of ``epsilon_theta`` steered towards ``U~`` (on
    ``M~``) and ``M`` by the guidance of Eqs. (guided_loss, guidance)
    (``dmap.diffusion.guidance.complete_uv_map``);
+   optionally (not in the paper, ``carve_distance > 0``) **carving**: the cells under faces that
+   ``U^`` puts in free space (outside every view's garment mask) are marked outside the panels,
+   ``z*`` is refitted with them and ``G_rest`` meshed again (timing key ``"carve"``);
 4. **posed mesh** -- ``G``: every vertex of ``G_rest`` reads ``U^`` at its pattern point, seams averaged
    (``dmap.geometry.garment.posed_mesh_from_uv_map``).
 
@@ -35,6 +38,7 @@ This module stays cheap to import: torch and the model code are imported when th
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -53,7 +57,8 @@ _STARTS = ("noise", "nearest_fill", "skinned_rest")
 _RHO_SCHEDULES = ("constant", "sqrt_alpha_bar")
 _DEVICES = ("auto", "cpu", "cuda")
 STEP_NAMES = ("latent_fit", "rest_mesh", "uv_completion", "posed_mesh")
-"""Keys of :attr:`DISPPrior.timings`, the four steps of the module docstring."""
+"""Keys of :attr:`DISPPrior.timings`, the four steps of the module docstring (plus ``"carve"`` and
+``"skinned_rest"`` when those run)."""
 
 
 @dataclass
@@ -70,6 +75,10 @@ class DISPConfig:
         lambda_z: weight of ``||z||_2`` in Eq. (z).
         init: start of the latent fit: ``"mean"`` (mean training latent), ``"iou"`` or
             ``"objective"`` (best training latent by mask IoU / by Eq. (z)).
+        hinge_margin: ``m`` of the Eq. (z) hinge, in SDF units (UV units, a cell is ``2 / R``):
+            observed cell centres are pushed to ``s <= -m``, so ``m`` of half a cell lets the
+            panel reach the outer edge of its observed cells instead of their centres (0 = the
+            paper's hinge).
         grid_resolution: cells per side of the UV grid that is clipped into ``G_rest``. The
             posed mesh reads U^ at these vertices, so the grid sets how finely the mesh follows the
             R x R map and the panel outline (the SDF's zero level). A finer grid pays off when U^
@@ -134,6 +143,26 @@ class DISPConfig:
             views (``PartialUVMap.silhouettes``), in proportion to how far out it is up to 5 cm
             and with a bounded pull beyond (a Huber penalty; ``dmap.diffusion.guidance.DISPGuidance``,
             ``dmap.geometry.silhouette.SilhouetteDistance``).
+        carve_distance: silhouette carving (not in the paper; 0 = off), in metres. After the
+            completion, each face of G whose centroid lies further than this outside the garment
+            masks of *every* view (free space; the minimum over the views, so fabric that the
+            body hides in one view is kept) marks the UV cell under its pattern centroid as
+            outside the panels (unless the cell is observed); z* is refitted from the first z*
+            with the mirrored hinge on those cells (``dmap.isp.fit.fit_latent_to_mask``,
+            ``outside_mask``) and G_rest is meshed again; G reads the same ``U^``. It removes
+            fabric that the fitted pattern has and the garment has not, such as a web between
+            trouser legs or under the arms, whose faces span the gap even where the free-space
+            guidance pulled its cells onto the masks.
+        carve_rounds: how many times carving may repeat (each round looks at the faces of the new
+            pattern; it stops early when no new cell is found).
+        carve_weight: weight of the carved cells' hinge in the refit, relative to the observed
+            cells' (``LatentFitConfig.outside_weight``).
+        carve_trade: observed fabric is worth more than carved space: a refit may give up at most
+            this many observed cells (that the pattern covered before it) per carved cell that it
+            removes from the pattern; one that gives up more is repeated with half the weight (up
+            to four tries), and carving stops when none passes. (A strong weight can bend the
+            whole latent and shrink the panels off observed fabric; a weak one leaves a long
+            trouser leg in place.)
         seed: seed of the sampler's noise.
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
         threads: torch CPU threads (0 = leave torch's setting).
@@ -147,6 +176,7 @@ class DISPConfig:
     lambda_area: float = 0.005
     lambda_z: float = 1e-3
     init: str = "mean"
+    hinge_margin: float = 0.0
     grid_resolution: int = 64
     sampler: str = "ddim"
     steps: int = 25
@@ -162,6 +192,10 @@ class DISPConfig:
     skin_smoothing: int = 50
     keep_observed: bool = False
     silhouette_weight: float = 0.0
+    carve_distance: float = 0.0
+    carve_rounds: int = 2
+    carve_weight: float = 10.0
+    carve_trade: float = 0.5
     seed: int = 0
     device: str = "auto"
     threads: int = 0
@@ -180,10 +214,11 @@ def _check_config(cfg: Any) -> None:
         if value not in choices:
             raise ConfigError(f"garment_prior.{key}={value!r} is not one of {', '.join(choices)}")
     for key, low in (("iterations", 0), ("steps", 1), ("grid_resolution", 4), ("threads", 0),
-                     ("uv_resolution", 0), ("skin_k", 1), ("skin_smoothing", 0)):
+                     ("uv_resolution", 0), ("skin_k", 1), ("skin_smoothing", 0), ("carve_rounds", 1)):
         if int(_get(cfg, key)) < low:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= {low}")
-    for key in ("lr", "lambda_area", "lambda_z", "rho", "eta", "silhouette_weight"):
+    for key in ("lr", "lambda_area", "lambda_z", "rho", "eta", "silhouette_weight", "carve_distance",
+                "hinge_margin", "carve_weight", "carve_trade"):
         if not float(_get(cfg, key)) >= 0:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= 0")
     if not 0 < float(_get(cfg, "strength")) <= 1:
@@ -379,6 +414,8 @@ class DISPPrior:
         weights: the loaded :class:`DISPWeights`.
         timings: seconds of each step of the last :meth:`fit` (keys :data:`STEP_NAMES`).
         last_guidance: the ``DISPGuidance`` of the last fit (its ``history`` is ``L`` per step).
+        last_carved: ``(2, R, R)`` bool cells that silhouette carving marked as outside the
+            panels in the last fit (``None`` when carving is off).
     """
 
     def __init__(self, config: Any) -> None:
@@ -402,6 +439,7 @@ class DISPPrior:
                               f"pipeline.uv_resolution={self.weights.resolution} (or other weights)")
         self.timings: dict[str, float] = {}
         self.last_guidance = None
+        self.last_carved = None
 
     # ---------------------------------------------------------------------------------- checks
     def _check_inputs(self, partial, category: str) -> None:
@@ -438,28 +476,50 @@ class DISPPrior:
         import torch
 
         from dmap._checks import to_numpy
-        from dmap.isp.anchor import rest_anchor_point
-        from dmap.isp.fit import LatentFitConfig, fit_latent_to_mask
-        from dmap.isp.meshing import rest_garment_from_latent
-        from dmap.types import RestGarment
+        from dmap.isp.fit import fit_latent_to_mask
 
         self._check_inputs(partial, category)
-        cfg, w = self.config, self.weights
+        w = self.weights
         timings = {} if timings is None else timings
         isp = w.isp[category]
         isp_category = category if len(isp.config.categories) > 1 else None
-        anchor = None
-        if isp.config.rest_anchor == "joint":
-            anchor = rest_anchor_point(getattr(body, "params", None), category)
+        anchor = self._anchor(category, body)
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
 
         # 1. Eq. (z): z* and the complete panel mask M.
         t0 = time.perf_counter()
-        fit_cfg = LatentFitConfig(lambda_area=float(_get(cfg, "lambda_area")),
-                                  lambda_z=float(_get(cfg, "lambda_z")),
-                                  iterations=int(_get(cfg, "iterations")), lr=float(_get(cfg, "lr")),
-                                  init=str(_get(cfg, "init")))
-        fitted = fit_latent_to_mask(isp, torch.as_tensor(partial_mask), isp_category, fit_cfg)
+        fitted = fit_latent_to_mask(isp, torch.as_tensor(partial_mask), isp_category, self._fit_config())
+        timings["latent_fit"] = time.perf_counter() - t0
+        # 2. G_rest from z* (ISP meshing, sewing and atlas).
+        return self._rest_from_fit(fitted, category, anchor, timings)
+
+    def _anchor(self, category: str, body):
+        """The rest anchor point of an ISP with ``rest_anchor="joint"`` (else ``None``)."""
+        from dmap.isp.anchor import rest_anchor_point
+
+        if self.weights.isp[category].config.rest_anchor != "joint":
+            return None
+        return rest_anchor_point(getattr(body, "params", None), category)
+
+    def _fit_config(self):
+        from dmap.isp.fit import LatentFitConfig
+
+        cfg = self.config
+        return LatentFitConfig(lambda_area=float(_get(cfg, "lambda_area")), lambda_z=float(_get(cfg, "lambda_z")),
+                               iterations=int(_get(cfg, "iterations")), lr=float(_get(cfg, "lr")),
+                               init=str(_get(cfg, "init")), hinge_margin=float(_get(cfg, "hinge_margin")),
+                               outside_weight=float(_get(cfg, "carve_weight")))
+
+    def _rest_from_fit(self, fitted, category: str, anchor, timings: dict):
+        """Checks a latent fit and meshes its pattern into ``RestGarment(z*, M, G_rest)``."""
+        import numpy as np
+        import torch
+
+        from dmap.isp.meshing import rest_garment_from_latent
+        from dmap.types import RestGarment
+
+        isp = self.weights.isp[category]
+        isp_category = category if len(isp.config.categories) > 1 else None
         z = fitted.latent
         if not bool(torch.isfinite(z).all()):
             raise NumericalError("the DISP latent fit (Eq. z) produced NaN; lower garment_prior.lr")
@@ -468,19 +528,100 @@ class DISPPrior:
         if empty:
             raise NumericalError(f"the DISP latent fit left the {empty[0]} panel empty; lower "
                                  "garment_prior.lambda_area or check the partial mask")
-        timings["latent_fit"] = time.perf_counter() - t0
-
-        # 2. G_rest from z* (ISP meshing, sewing and atlas).
         t0 = time.perf_counter()
         try:
-            rest_mesh = rest_garment_from_latent(isp, z, isp_category, int(_get(cfg, "grid_resolution")),
+            rest_mesh = rest_garment_from_latent(isp, z, isp_category, int(_get(self.config, "grid_resolution")),
                                                  anchor=anchor).to_mesh_data(category)
         except ValueError as exc:
             raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
                                  "garment_prior.grid_resolution or lower lambda_area") from None
-        timings["rest_mesh"] = time.perf_counter() - t0
+        timings["rest_mesh"] = timings.get("rest_mesh", 0.0) + time.perf_counter() - t0
         latent = z.detach().cpu().numpy().astype(np.float32).reshape(-1)
         return RestGarment(latent, panel_mask, rest_mesh)
+
+    def _carve(self, partial, category: str, body, rest, uv_map, uv_mask, silhouette, timings: dict):
+        """Silhouette carving (``carve_distance``): refits z* with the UV cells under the faces of G
+        that lie in free space marked as outside the panels, and re-meshes G_rest.
+
+        Returns:
+            ``(rest, uv_map, uv_mask)`` with the new pattern; ``U^`` is kept on the cells of the new
+            ``M``, its other cells are emptied, and cells that the refit added are filled from the
+            kept ones (``panel_positions_from_uv_map`` at their centres), so the mask is ``M``.
+        """
+        import numpy as np
+        import torch
+
+        from dmap._checks import to_numpy
+        from dmap.geometry.garment import panel_positions_from_uv_map
+        from dmap.geometry.uvmap import cell_centers, side_to_panel, uv_to_cell
+        from dmap.isp.fit import fit_latent_to_mask
+
+        cfg = self.config
+        isp = self.weights.isp[category]
+        isp_category = category if len(isp.config.categories) > 1 else None
+        anchor = self._anchor(category, body)
+        partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
+        r = partial_mask.shape[-1]
+        threshold = float(_get(cfg, "carve_distance"))
+        trade = float(_get(cfg, "carve_trade"))
+        outside = np.zeros_like(partial_mask)
+        t0 = time.perf_counter()
+        for _ in range(int(_get(cfg, "carve_rounds"))):
+            mesh = rest.mesh
+            puv, pside = np.asarray(mesh.panel_uv, np.float64), np.asarray(mesh.panel_side)
+            faces = np.asarray(mesh.faces, np.int64)
+            pos = panel_positions_from_uv_map(puv, pside, uv_map, uv_mask & rest.panel_mask)
+            centroids = torch.from_numpy(pos[faces].mean(axis=1).astype(np.float32))
+            with torch.no_grad():
+                free = silhouette(centroids, reduce="min").numpy() > threshold
+            # the UV cell under each free face's centroid, unless observed or already outside
+            row, col = uv_to_cell(puv[faces[free]].mean(axis=1), r)
+            i = np.clip(np.floor(row + 0.5).astype(np.int64), 0, r - 1)
+            j = np.clip(np.floor(col + 0.5).astype(np.int64), 0, r - 1)
+            k = side_to_panel(pside[faces[free, 0]])
+            new = np.zeros_like(outside)
+            new[k, i, j] = True
+            new &= ~partial_mask & ~outside
+            if not new.any():
+                break
+            outside |= new
+            # a refit may give up at most carve_trade observed cells per carved cell it removes;
+            # one that gives up more is repeated with half the weight, and carving stops if none
+            # passes
+            covered = int((rest.panel_mask & partial_mask).sum())
+            carved_in = rest.panel_mask & outside
+            weight, fitted = float(_get(cfg, "carve_weight")), None
+            for _try in range(4):
+                trial = fit_latent_to_mask(isp, torch.as_tensor(partial_mask), isp_category,
+                                           dataclasses.replace(self._fit_config(), outside_weight=weight),
+                                           outside_mask=torch.as_tensor(outside),
+                                           init_latent=torch.as_tensor(rest.latent))
+                trial_mask = trial.panel_mask.numpy()
+                lost = covered - int((trial_mask & partial_mask).sum())
+                removed = int((carved_in & ~trial_mask).sum())
+                if removed == 0:  # a weaker weight would not remove more
+                    break
+                if lost <= trade * removed:
+                    fitted = trial
+                    break
+                weight /= 2.0
+            if fitted is None:
+                break
+            rest = self._rest_from_fit(fitted, category, anchor, timings)
+        kept = uv_mask & rest.panel_mask
+        if not kept[0].any() or not kept[1].any():
+            raise NumericalError("DISP silhouette carving removed a whole panel of the completed map; raise "
+                                 "garment_prior.carve_distance or set it to 0")
+        out = np.where(kept[:, None], uv_map, -1.0).astype(np.float32)
+        grown = rest.panel_mask & ~kept  # cells the refit added: extrapolated from the kept ones
+        if grown.any():
+            k, i, j = np.nonzero(grown)
+            u, v = cell_centers(r)
+            pos = panel_positions_from_uv_map(np.stack([u[j], v[i]], 1), np.where(k == 0, 1, -1), out, kept)
+            out[k, :, i, j] = pos
+        timings["carve"] = time.perf_counter() - t0
+        self.last_carved = outside
+        return rest, out, rest.panel_mask.copy()
 
     def fit(self, partial, category: str, body):
         """Recover z*, M, G_rest from M~ and complete U~ into U^ and G (paper Sec. 4.3.1-2).
@@ -559,6 +700,7 @@ class DISPPrior:
             to_world=None if frame is None else (frame.rotation, np.asarray(frame.translation)),
             return_guidance=True)
         self.last_guidance = guidance
+        self.last_carved = None
         uv_map = uv_map.numpy().astype(np.float32)
         uv_mask = uv_mask.numpy().astype(bool)
         if base is not None:  # back to positions; the skinned rest garment exists inside M and M~ only
@@ -573,6 +715,14 @@ class DISPPrior:
             raise NumericalError("the DISP sampler produced an empty UV map; use "
                                  "garment_prior.output_mask=panel")
         timings["uv_completion"] = time.perf_counter() - t0
+
+        # 3b. (not in the paper) silhouette carving of the pattern.
+        if float(_get(cfg, "carve_distance")) > 0:
+            if silhouette is None:
+                silhouette = _silhouette_distance(partial)
+            rest, uv_map, uv_mask = self._carve(partial, category, body, rest, uv_map, uv_mask, silhouette,
+                                                timings)
+            rest_mesh = rest.mesh
 
         # 4. G: the vertices of G_rest moved onto U^.
         t0 = time.perf_counter()

@@ -5,10 +5,15 @@
 # strength * T and denoised with the same guidance (SDEdit) plus the free-space term of
 # experiment=disp_free_space; afterwards the observed cells of U^ are set to U~. G_rest is meshed on a
 # 128 x 128 grid (the default 64 averages away detail that this accurate U^ has; docs/results.md).
-# docs/results.md measures it against the nearest fill and the ISP baseline.
+# The Eq. (z) hinge has a margin of half a UV cell (2 / 64 / 2), so the panels reach the outer edge of
+# their observed cells, and silhouette carving then refits the pattern without the fabric that U^
+# puts in free space (webs between the legs and under the arms; plugins/disp.py: carve_distance).
+# docs/results.md measures it against the nearest fill and the ISP baseline, with and without carving.
 garment_prior:
   start: skinned_rest
   strength: 0.05
   keep_observed: true
   silhouette_weight: 2.0
   grid_resolution: 128
+  hinge_margin: 0.0156
+  carve_distance: 0.005

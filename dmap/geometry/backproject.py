@@ -33,18 +33,15 @@ from typing import Any
 
 import numpy as np
 
+from dmap._checks import is_torch
 from dmap.geometry.uvmap import SENTINEL
 
 CELL_RULES = ("mean", "linear")
 _SLOPE_RIDGE = 1e-6  # guards rank-deficient cells (one pixel, one row); small enough not to bias the centre
 
 
-def _is_torch(a: Any) -> bool:
-    return type(a).__module__.startswith("torch")
-
-
 def _to_numpy(a: Any) -> np.ndarray:
-    return a.detach().cpu().numpy() if _is_torch(a) else np.asarray(a)
+    return a.detach().cpu().numpy() if is_torch(a) else np.asarray(a)
 
 
 def _check_view_inputs(name: str, coords: Any, depth: Any, mask: Any) -> tuple[int, int]:
@@ -124,7 +121,7 @@ def assemble_partial_uv_map(
             raise ValueError("give all of coords_back, depth_back and mask_back, or none of them")
         views.append(("back", coords_back, depth_back, mask_back))
 
-    use_torch = any(_is_torch(v[2]) for v in views)
+    use_torch = any(is_torch(v[2]) for v in views)
     points, cells, uvs = [], [], []
     for name, coords, depth, mask in views:
         H, W = _check_view_inputs(name, coords, depth, mask)

@@ -25,18 +25,15 @@ from typing import Any
 
 import numpy as np
 
+from dmap._checks import is_torch
+
 VIEWS = ("front", "back")
 """The two views every camera renders, in the order used by stacked arrays (index 0, 1)."""
 
 
-def _is_torch(a: Any) -> bool:
-    """Whether ``a`` is a torch tensor, without importing torch if it is not loaded."""
-    return type(a).__module__.startswith("torch")
-
-
 def _stack(arrays: list, like: Any):
     """Stack along the last axis with numpy or torch, following ``like``."""
-    if _is_torch(like):
+    if is_torch(like):
         import torch
 
         return torch.stack(arrays, -1)
@@ -373,7 +370,7 @@ def frame_garment(
     Returns:
         The camera.
     """
-    v = vertices.detach().cpu().numpy() if _is_torch(vertices) else np.asarray(vertices)
+    v = vertices.detach().cpu().numpy() if is_torch(vertices) else np.asarray(vertices)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
         raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {v.shape}")
     if not np.isfinite(v).all():

@@ -71,20 +71,25 @@ class SilhouetteDistance:
             return torch.full_like(depth, float(pixel_size))
         return depth.clamp_min(1e-6) / float(self.camera.focal)
 
-    def __call__(self, points: torch.Tensor) -> torch.Tensor:
-        """Summed distance outside the silhouettes.
+    def __call__(self, points: torch.Tensor, reduce: str = "sum") -> torch.Tensor:
+        """Distance outside the silhouettes, summed over the views (or their minimum).
 
         Args:
             points: ``(N, 3)`` world points (metres), a torch tensor (gradients flow through).
+            reduce: ``"sum"`` over the views, or ``"min"``: the distance outside the view that is
+                closest to seeing the point on the garment (0 when any view's mask covers it; a
+                point that the body hides in one view is then not counted as free space).
 
         Returns:
             ``(N,)`` metres: for each view, the image distance from the point's projection to the
-            garment pixels (module docstring) times the metres per pixel at its depth, summed
+            garment pixels (module docstring) times the metres per pixel at its depth, reduced
             over the views.
         """
         if points.ndim != 2 or points.shape[-1] != 3:
             raise ValueError(f"SilhouetteDistance: points must be (N, 3), got {tuple(points.shape)}")
-        total = torch.zeros(points.shape[0], dtype=points.dtype, device=points.device)
+        if reduce not in ("sum", "min"):
+            raise ValueError(f"SilhouetteDistance: reduce must be 'sum' or 'min', got {reduce!r}")
+        per_view = []
         for view in self.views:
             pix, depth = self.camera.project(points, view)
             img = self.distance_images[view].to(points)
@@ -95,5 +100,6 @@ class SilhouetteDistance:
             d = torch.nn.functional.grid_sample(img[None, None], grid[None, None], mode="bilinear",
                                                 padding_mode="border", align_corners=False)[0, 0, 0]
             d = (d - 0.5).clamp_min(0.0) + beyond
-            total = total + d * self._metres_per_pixel(depth)
-        return total
+            per_view.append(d * self._metres_per_pixel(depth))
+        stacked = torch.stack(per_view)
+        return stacked.sum(0) if reduce == "sum" else stacked.min(0).values

@@ -12,12 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from dmap._checks import is_torch
+
 SENTINEL = -1.0
 """Value of every channel of an empty UV-map cell (the paper's empty set symbol)."""
-
-
-def _is_torch(a: Any) -> bool:
-    return type(a).__module__.startswith("torch")
 
 
 def cell_centers(resolution: int) -> tuple[np.ndarray, np.ndarray]:
@@ -291,7 +289,7 @@ def sample_uv_map(
     Raises:
         ValueError: a point has side 0, or its panel has no valid cell.
     """
-    m_np = uv_map.detach().cpu().numpy() if _is_torch(uv_map) else np.asarray(uv_map)
+    m_np = uv_map.detach().cpu().numpy() if is_torch(uv_map) else np.asarray(uv_map)
     if m_np.ndim != 4 or m_np.shape[:2] != (2, 3) or m_np.shape[2] != m_np.shape[3]:
         raise ValueError(f"uv_map must have shape (2, 3, R, R), got {tuple(m_np.shape)}")
     R = m_np.shape[-1]
@@ -332,7 +330,7 @@ def sample_uv_map(
             cols[sel] = vj[nn][:, None]
             w[sel] = np.array([1.0, 0.0, 0.0, 0.0])
 
-    if _is_torch(uv_map):
+    if is_torch(uv_map):
         import torch
 
         pt = torch.as_tensor(panel, device=uv_map.device)
@@ -361,7 +359,7 @@ def to_network_layout(uv_map: Any, mask: Any):
     if uv_map.shape[-4:-2] != (2, 3) or tuple(mask.shape[-3:]) != (2,) + tuple(uv_map.shape[-2:]):
         raise ValueError(f"expected uv_map (..., 2, 3, R, R) and mask (..., 2, R, R), got "
                          f"{tuple(uv_map.shape)} and {tuple(mask.shape)}")
-    if _is_torch(uv_map):
+    if is_torch(uv_map):
         import torch
 
         m = torch.as_tensor(mask, device=uv_map.device).to(uv_map.dtype).unsqueeze(-3)
@@ -386,7 +384,7 @@ def from_network_layout(x: Any, threshold: float = 0.5):
     if x.shape[-3] != 4 or x.shape[-1] != 2 * x.shape[-2]:
         raise ValueError(f"expected (..., 4, R, 2R), got {tuple(x.shape)}")
     R = x.shape[-2]
-    if _is_torch(x):
+    if is_torch(x):
         import torch
 
         panels = torch.stack([x[..., :R], x[..., R:]], dim=-4)  # (..., 2, 4, R, R)

@@ -11,6 +11,11 @@ the area term rewards large ``s`` everywhere, i.e. a small panel, so the panel s
 Dividing both sums by ``|Omega| = 2 R^2`` (the paper writes plain sums) makes the defaults independent
 of the grid resolution; this equals Eq. (z) with ``lambda_z`` multiplied by ``|Omega|``.
 
+Negative evidence (not in the paper): ``outside_mask`` names cells known to lie outside the panels,
+and each adds ``ReLU(m - s_u)`` to the hinge sum. The DISP plugin's silhouette carving
+(``garment_prior.carve_distance``) finds them where the completed garment has fabric in free space
+and refits from the first ``z*`` (``init_latent``).
+
 Initialisation (``LatentFitConfig.init``): ``"mean"`` (default) starts from the mean training latent
 (of the category); ``"iou"`` from the candidate (mean or any training latent) whose predicted mask has
 the highest IoU with ``M~``; ``"objective"`` from the candidate with the lowest ``L(z)``. On the
@@ -56,6 +61,8 @@ class LatentFitConfig:
         lr: Adam learning rate.
         init: ``"mean"``, ``"iou"`` or ``"objective"`` (see the module docstring).
         hinge_margin: ``m``; the hinge pushes observed cells to ``s <= -m``.
+        outside_weight: weight of the outside hinge (``outside_mask`` cells pushed to ``s >= m``)
+            relative to the inside one.
     """
 
     lambda_area: float = 0.005
@@ -64,6 +71,7 @@ class LatentFitConfig:
     lr: float = 3e-2
     init: str = "mean"
     hinge_margin: float = 0.0
+    outside_weight: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -94,10 +102,13 @@ def panel_iou(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray) -> flo
 
 
 def _objective(sdf: torch.Tensor, observed: torch.Tensor, z: torch.Tensor,
-               cfg: LatentFitConfig) -> torch.Tensor:
-    """Eq. (z). sdf, observed ``(..., 2, R, R)``; z ``(..., D)``. Returns ``(...)``."""
+               cfg: LatentFitConfig, outside: torch.Tensor | None = None) -> torch.Tensor:
+    """Eq. (z) (plus the outside hinge when ``outside`` is given). sdf, observed, outside
+    ``(..., 2, R, R)``; z ``(..., D)``. Returns ``(...)``."""
     n = sdf.shape[-3] * sdf.shape[-2] * sdf.shape[-1]
     hinge = (torch.relu(sdf + cfg.hinge_margin) * observed).flatten(-3).sum(-1)
+    if outside is not None:
+        hinge = hinge + cfg.outside_weight * (torch.relu(cfg.hinge_margin - sdf) * outside).flatten(-3).sum(-1)
     area = sdf.flatten(-3).sum(-1)
     znorm = torch.sqrt((z ** 2).sum(-1) + 1e-12)
     return (hinge - cfg.lambda_area * area) / n + cfg.lambda_z * znorm
@@ -130,7 +141,9 @@ def _initial_latent(model: ISPModel, observed: torch.Tensor, category, cfg: Late
 
 def fit_latent_to_mask(model: ISPModel, partial_mask: torch.Tensor | np.ndarray,
                        category: str | int | None = None,
-                       config: LatentFitConfig = LatentFitConfig()) -> LatentFitResult:
+                       config: LatentFitConfig = LatentFitConfig(),
+                       outside_mask: torch.Tensor | np.ndarray | None = None,
+                       init_latent: torch.Tensor | None = None) -> LatentFitResult:
     """Recovers the complete panels from a partial panel mask by Eq. (z).
 
     Args:
@@ -138,12 +151,19 @@ def fit_latent_to_mask(model: ISPModel, partial_mask: torch.Tensor | np.ndarray,
         partial_mask: ``M~`` ``(2, R, R)`` bool, panel 0 front, on UV-map cell centres.
         category: garment category (required for multi-category models).
         config: fit settings.
+        outside_mask: optional ``(2, R, R)`` bool cells known to lie *outside* the panels (not in
+            the paper; the DISP plugin's silhouette carving finds them). Each adds the mirror of
+            the inside hinge, ``ReLU(m - s_u)`` times ``config.outside_weight``, to the first sum. Cells that are also in
+            ``partial_mask`` are ignored (the observation wins).
+        init_latent: ``(D,)`` start of the fit instead of ``config.init`` (for a refit from a
+            previous ``z*``).
 
     Returns:
         The fitted latent, complete mask ``M`` and SDF grid.
 
     Raises:
-        InputError: (a ``ValueError``) ``partial_mask`` has the wrong shape or no observed cell.
+        InputError: (a ``ValueError``) ``partial_mask`` or ``outside_mask`` has the wrong shape,
+            or ``partial_mask`` has no observed cell.
     """
     observed = torch.as_tensor(np.asarray(partial_mask) if not isinstance(partial_mask, torch.Tensor)
                                else partial_mask)
@@ -158,19 +178,30 @@ def fit_latent_to_mask(model: ISPModel, partial_mask: torch.Tensor | np.ndarray,
     device = model.position_mean.device
     observed = observed.to(device)
     obs_f = observed.float()
+    out_f = None
+    if outside_mask is not None:
+        outside = torch.as_tensor(np.asarray(outside_mask) if not isinstance(outside_mask, torch.Tensor)
+                                  else outside_mask)
+        if tuple(outside.shape) != tuple(observed.shape):
+            raise InputError(f"fit_latent_to_mask: outside_mask must be {tuple(observed.shape)} like "
+                             f"partial_mask, got {tuple(outside.shape)}")
+        out_f = (outside.bool().to(device) & ~observed).float()
     was_training = model.training
     model.eval()
     flags = [p.requires_grad for p in model.parameters()]
     for p in model.parameters():
         p.requires_grad_(False)
     try:
-        z0 = _initial_latent(model, observed, category, config).to(device)
+        if init_latent is not None:
+            z0 = torch.as_tensor(init_latent, dtype=torch.float32).detach().reshape(-1).clone().to(device)
+        else:
+            z0 = _initial_latent(model, observed, category, config).to(device)
         z = z0.clone().requires_grad_(True)
         opt = torch.optim.Adam([z], lr=config.lr)
         losses = np.zeros(config.iterations)
         for it in range(config.iterations):
             sdf, _ = model.pattern_grid(z, r, category)
-            loss = _objective(sdf, obs_f, z, config)
+            loss = _objective(sdf, obs_f, z, config, out_f)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -78,3 +78,17 @@ def test_perspective_distance_in_metres_at_the_points_depth():
     pix, dep = cam.project(p, "front")
     assert float(pix[0, 0]) == pytest.approx(35.5) and float(dep[0]) == pytest.approx(depth)
     assert float(sil(p)[0]) == pytest.approx(5.5 * depth / cam.focal, abs=1e-6)
+
+
+def test_min_over_views_keeps_points_that_one_view_covers():
+    # the front mask has a hole (as where an arm hides the garment); the back mask covers it
+    front = _block_mask()
+    front[15:25, 15:25] = False
+    sil = SilhouetteDistance(_ortho(), {"front": front, "back": _block_mask()})
+    hole = _point_at_pixel(20.5, 20.5)
+    assert float(sil(hole)[0]) > 0.01                       # summed: the front view counts it
+    assert float(sil(hole, reduce="min")[0]) == 0.0         # the back view sees garment there
+    out = _point_at_pixel(35.5, 20.5)                       # free space in both views
+    assert float(sil(out, reduce="min")[0]) == pytest.approx(0.055, abs=1e-6)
+    with pytest.raises(ValueError, match="reduce"):
+        sil(out, reduce="max")

@@ -220,6 +220,29 @@ def test_latent_fit_completes_partial_mask(trained, dataset):
         fit_latent_to_mask(model, np.ones((R, R), bool))
 
 
+def test_latent_fit_outside_cells_shrink_the_panels(trained, dataset):
+    # cells marked outside (silhouette carving) are pushed out of the refitted panels, the
+    # observed ones stay in, and the refit starts from the given latent
+    model, _, _ = trained
+    full = full_mask(dataset[0])
+    cfg = LatentFitConfig(iterations=200)
+    first = fit_latent_to_mask(model, full, config=cfg)
+    rows = np.nonzero(full.any(axis=(0, 2)))[0]
+    keep = full.copy()
+    keep[:, rows[len(rows) // 2]:] = False            # observe only the upper half of the pattern
+    outside = full & ~keep                            # and say that the lower half is not there
+    refit = fit_latent_to_mask(model, keep, config=cfg, outside_mask=outside,
+                               init_latent=first.latent)
+    plain = fit_latent_to_mask(model, keep, config=cfg, init_latent=first.latent)
+    mask, plain_mask = refit.panel_mask.numpy(), plain.panel_mask.numpy()
+    assert torch.equal(refit.init_latent, first.latent)
+    assert (mask & outside).sum() < 0.5 * (plain_mask & outside).sum()
+    # the 4-garment model has no half-length pattern, so the two hinges compete at the cut
+    assert (mask & keep).sum() > 0.75 * keep.sum()
+    with pytest.raises(ValueError, match="outside_mask"):
+        fit_latent_to_mask(model, keep, outside_mask=np.ones((R, R), bool))
+
+
 def test_rest_garment_from_latent(trained):
     model, _, _ = trained
     mesh = rest_garment_from_latent(model, model.latents.weight[0].detach(), grid_resolution=32)

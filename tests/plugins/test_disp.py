@@ -421,3 +421,63 @@ def test_silhouette_guidance_keeps_the_garment_inside_the_masks(registry, bundle
     with pytest.raises(InputError, match="silhouette_weight") as e:
         prior.fit(PartialUVMap(partial.positions, partial.mask), "trousers", result.observations.body)
     _one_line(e)
+
+
+def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
+    """carve_distance > 0: the pattern loses the fabric that G places outside every view's mask.
+
+    The trousers' masks are cut at the height of the median observed cell and the cells below it
+    are dropped from M~, so the latent fit grows legs that the cut masks call free space; carving
+    refits them away. The observed cells stay, and U^ stays defined on every cell of the new M."""
+    import torch
+
+    from dmap.geometry.silhouette import SilhouetteDistance
+    from dmap.io import load_input
+    from dmap.types import PartialUVMap
+
+    inp = load_input(FIXTURE / "trousers" / "000000.npz")
+    obs = _pipeline(registry, _fast_config(bundle)).run(inp).observations
+    full = obs.partial_uv
+    mask = np.asarray(full.mask, bool)
+    pos = np.asarray(full.positions, np.float32).copy()
+    cells = torch.as_tensor(pos.transpose(0, 2, 3, 1)[mask])
+    rows = full.camera.project(cells, "front")[0][:, 1].numpy()
+    cut = int(np.median(rows))
+    keep = mask.copy()
+    keep[mask] = rows < cut - 1
+    pos[~keep[:, None].repeat(3, 1)] = -1.0
+    sils = {}
+    for view, m in full.silhouettes.items():
+        m = np.asarray(m, bool).copy()
+        m[cut:] = False
+        sils[view] = m
+    partial = PartialUVMap(pos, keep, full.camera, sils)
+    sil = SilhouetteDistance(full.camera, sils)
+    from dmap_plugins.disp import DISPPrior
+
+    free, panel, carved = {}, {}, {}
+    runs = {"off": dict(carve_distance=0.0), "unguarded": dict(carve_distance=0.005, carve_trade=1e9),
+            "guarded": dict(carve_distance=0.005, carve_trade=0.0)}
+    for name, settings in runs.items():
+        prior = DISPPrior(_fast_config(bundle, steps=3, carve_rounds=3, **settings))
+        result = prior.fit(partial, "trousers", obs.body)
+        rest, posed = result.rest, result.posed
+        v = np.asarray(posed.mesh.vertices)
+        centroids = torch.as_tensor(v[np.asarray(posed.mesh.mesh_faces)].mean(1), dtype=torch.float32)
+        free[name] = float((sil(centroids, reduce="min") > 0.005).float().mean())
+        panel[name], carved[name] = rest.panel_mask, prior.last_carved
+        np.testing.assert_array_equal(posed.uv_mask, rest.panel_mask)
+        np.testing.assert_array_equal(posed.mesh.faces, rest.mesh.faces)
+        assert (np.asarray(posed.uv_map).transpose(0, 2, 3, 1)[~posed.uv_mask] == -1.0).all()
+        assert ("carve" in prior.timings) == (name != "off")
+        assert (carved[name] is None) == (name == "off")
+    c = carved["unguarded"]
+    assert c.any() and not (c & keep).any()  # observed cells are never carved
+    assert (panel["unguarded"] & c).sum() < 0.5 * c.sum()  # the refit honours most of them
+    # the tiny ISP (4 fixture garments) has no short trousers, so only part of the legs can go,
+    # and without the guard the weight-10 refit gives up observed cells for it (173 of 237 kept,
+    # measured); with carve_trade = 0 none that the first pattern covered is given up
+    assert free["off"] > 0.05, free  # the grown legs
+    assert free["unguarded"] < 0.9 * free["off"], free
+    covered = {name: int((m & keep).sum()) for name, m in panel.items()}
+    assert covered["guarded"] >= covered["off"] > covered["unguarded"], covered
