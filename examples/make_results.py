@@ -58,7 +58,7 @@ CONFIGS = [
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
       "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2",
-      "garment_prior.grid_resolution=128", "garment_prior.hinge_margin=0.0156", "garment_prior.carve_distance=0.005"]),
+      "garment_prior.grid_resolution=128"]),
     ("Without silhouette carving and hinge margin: DISP prior started from the skinned ISP rest garment, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", *NO_CARVING]),
     ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128), without carving and margin: DISP prior started from the skinned ISP rest garment, front and back observed",

@@ -3,7 +3,7 @@ out_dir: runs/isp-v5
 steps: 12000
 seed: 0
 device: auto
-threads: 1
+threads: 2
 resume: true
 progress: false
 data:
