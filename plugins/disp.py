@@ -479,10 +479,8 @@ class DISPPrior:
         from dmap.isp.fit import fit_latent_to_mask
 
         self._check_inputs(partial, category)
-        w = self.weights
         timings = {} if timings is None else timings
-        isp = w.isp[category]
-        isp_category = category if len(isp.config.categories) > 1 else None
+        isp, isp_category = self._isp(category)
         anchor = self._anchor(category, body)
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
 
@@ -492,6 +490,11 @@ class DISPPrior:
         timings["latent_fit"] = time.perf_counter() - t0
         # 2. G_rest from z* (ISP meshing, sewing and atlas).
         return self._rest_from_fit(fitted, category, anchor, timings)
+
+    def _isp(self, category: str):
+        """The category's ISP and the category argument its calls take (``None`` for a one-category ISP)."""
+        isp = self.weights.isp[category]
+        return isp, (category if len(isp.config.categories) > 1 else None)
 
     def _anchor(self, category: str, body):
         """The rest anchor point of an ISP with ``rest_anchor="joint"`` (else ``None``)."""
@@ -510,7 +513,7 @@ class DISPPrior:
                                init=str(_get(cfg, "init")), hinge_margin=float(_get(cfg, "hinge_margin")),
                                outside_weight=float(_get(cfg, "carve_weight")))
 
-    def _rest_from_fit(self, fitted, category: str, anchor, timings: dict):
+    def _rest_from_fit(self, fitted, category: str, anchor, timings: dict | None = None):
         """Checks a latent fit and meshes its pattern into ``RestGarment(z*, M, G_rest)``."""
         import numpy as np
         import torch
@@ -518,8 +521,7 @@ class DISPPrior:
         from dmap.isp.meshing import rest_garment_from_latent
         from dmap.types import RestGarment
 
-        isp = self.weights.isp[category]
-        isp_category = category if len(isp.config.categories) > 1 else None
+        isp, isp_category = self._isp(category)
         z = fitted.latent
         if not bool(torch.isfinite(z).all()):
             raise NumericalError("the DISP latent fit (Eq. z) produced NaN; lower garment_prior.lr")
@@ -535,7 +537,8 @@ class DISPPrior:
         except ValueError as exc:
             raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
                                  "garment_prior.grid_resolution or lower lambda_area") from None
-        timings["rest_mesh"] = timings.get("rest_mesh", 0.0) + time.perf_counter() - t0
+        if timings is not None:
+            timings["rest_mesh"] = time.perf_counter() - t0
         latent = z.detach().cpu().numpy().astype(np.float32).reshape(-1)
         return RestGarment(latent, panel_mask, rest_mesh)
 
@@ -557,8 +560,7 @@ class DISPPrior:
         from dmap.isp.fit import fit_latent_to_mask
 
         cfg = self.config
-        isp = self.weights.isp[category]
-        isp_category = category if len(isp.config.categories) > 1 else None
+        isp, isp_category = self._isp(category)
         anchor = self._anchor(category, body)
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
         r = partial_mask.shape[-1]
@@ -607,7 +609,7 @@ class DISPPrior:
                 weight /= 2.0
             if fitted is None:
                 break
-            rest = self._rest_from_fit(fitted, category, anchor, timings)
+            rest = self._rest_from_fit(fitted, category, anchor)  # timed as part of "carve"
         kept = uv_mask & rest.panel_mask
         if not kept[0].any() or not kept[1].any():
             raise NumericalError("DISP silhouette carving removed a whole panel of the completed map; raise "
