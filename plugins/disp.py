@@ -13,7 +13,9 @@ model ``epsilon_theta`` over UV position maps (posed garment). Fitting it to the
    (``dmap.diffusion.guidance.complete_uv_map``);
    optionally (not in the paper, ``carve_distance > 0``) **carving**: the cells under faces that
    ``U^`` puts in free space (outside every view's garment mask) are marked outside the panels,
-   ``z*`` is refitted with them and ``G_rest`` meshed again (timing key ``"carve"``);
+   ``z*`` is refitted with them and ``G_rest`` meshed again (timing key ``"carve"``); and (not in
+   the paper, ``carve_cut > 0``) the **cut**: ``G_rest`` meshed again from the SDF raised to the
+   free-space distance of ``U^``, so the outline follows the masks (timing key ``"cut"``);
 4. **posed mesh** -- ``G``: every vertex of ``G_rest`` reads ``U^`` at its pattern point, seams averaged
    (``dmap.geometry.garment.posed_mesh_from_uv_map``).
 
@@ -163,6 +165,16 @@ class DISPConfig:
             to four tries), and carving stops when none passes. (A strong weight can bend the
             whole latent and shrink the panels off observed fabric; a weak one leaves a long
             trouser leg in place.)
+        carve_cut: silhouette cut (not in the paper; 0 = off), in metres. After the completion
+            (and carving, if on), the pattern is cut where the garment that ``U^`` places there
+            lies further than this outside the masks of every view: the panel SDF is raised to
+            the free-space distance of each meshing-grid node's point on ``U^`` (in UV units,
+            ``dmap.isp.meshing.rest_garment_from_latent``, ``cut``) and G_rest is meshed again,
+            so the new boundary follows the silhouette between the grid nodes. The centres of
+            observed cells are never cut (the rest of their square, which the hinge margin adds
+            and ``U^`` extrapolates, may be). Unlike carving it needs no refit and reaches notches that the
+            ISP's latent space cannot draw (an underarm or crotch corner); ``z*`` then describes
+            the pattern before the cut (``RestGarment.panel_mask`` and ``mesh`` are the cut one).
         seed: seed of the sampler's noise.
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
         threads: torch CPU threads (0 = leave torch's setting).
@@ -196,6 +208,7 @@ class DISPConfig:
     carve_rounds: int = 2
     carve_weight: float = 10.0
     carve_trade: float = 0.5
+    carve_cut: float = 0.0
     seed: int = 0
     device: str = "auto"
     threads: int = 0
@@ -218,7 +231,7 @@ def _check_config(cfg: Any) -> None:
         if int(_get(cfg, key)) < low:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= {low}")
     for key in ("lr", "lambda_area", "lambda_z", "rho", "eta", "silhouette_weight", "carve_distance",
-                "hinge_margin", "carve_weight", "carve_trade"):
+                "hinge_margin", "carve_weight", "carve_trade", "carve_cut"):
         if not float(_get(cfg, key)) >= 0:
             raise ConfigError(f"garment_prior.{key}={_get(cfg, key)} must be >= 0")
     if not 0 < float(_get(cfg, "strength")) <= 1:
@@ -440,6 +453,7 @@ class DISPPrior:
         self.timings: dict[str, float] = {}
         self.last_guidance = None
         self.last_carved = None
+        self.last_cut = None
 
     # ---------------------------------------------------------------------------------- checks
     def _check_inputs(self, partial, category: str) -> None:
@@ -513,7 +527,7 @@ class DISPPrior:
                                init=str(_get(cfg, "init")), hinge_margin=float(_get(cfg, "hinge_margin")),
                                outside_weight=float(_get(cfg, "carve_weight")))
 
-    def _rest_from_fit(self, fitted, category: str, anchor, timings: dict | None = None):
+    def _rest_from_fit(self, fitted, category: str, anchor, timings: dict | None = None, cut=None):
         """Checks a latent fit and meshes its pattern into ``RestGarment(z*, M, G_rest)``."""
         import numpy as np
         import torch
@@ -533,7 +547,7 @@ class DISPPrior:
         t0 = time.perf_counter()
         try:
             rest_mesh = rest_garment_from_latent(isp, z, isp_category, int(_get(self.config, "grid_resolution")),
-                                                 anchor=anchor).to_mesh_data(category)
+                                                 anchor=anchor, cut=cut).to_mesh_data(category)
         except ValueError as exc:
             raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
                                  "garment_prior.grid_resolution or lower lambda_area") from None
@@ -624,6 +638,75 @@ class DISPPrior:
         timings["carve"] = time.perf_counter() - t0
         self.last_carved = outside
         return rest, out, rest.panel_mask.copy()
+
+    def _cut(self, partial, category: str, body, rest, uv_map, uv_mask, silhouette, timings: dict):
+        """Silhouette cut (``carve_cut``): re-meshes G_rest from the panel SDF raised to the
+        free-space distance of ``U^`` at the meshing grid's nodes.
+
+        Returns:
+            ``(rest, uv_map, uv_mask)``: ``rest`` with the cut mesh and ``M`` (cells whose centre
+            is cut leave it), ``U^`` and its mask restricted to the new ``M``.
+        """
+        import numpy as np
+        import torch
+
+        from dmap._checks import to_numpy
+        from dmap.geometry.garment import panel_positions_from_uv_map
+        from dmap.geometry.uvmap import cell_centers, uv_to_cell
+        from dmap.isp.sdf import grid_nodes
+        from dmap.types import RestGarment
+
+        t0 = time.perf_counter()
+        level = float(_get(self.config, "carve_cut"))
+        partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
+        r = partial_mask.shape[-1]
+        valid = uv_mask & rest.panel_mask
+        # metres per UV unit of this garment (median edge ratio of G_rest), to put the free-space
+        # distance in the SDF's units
+        mesh = rest.mesh
+        puv, faces = np.asarray(mesh.panel_uv, np.float64), np.asarray(mesh.faces, np.int64)
+        vert = np.asarray(mesh.vertices, np.float64)[np.asarray(mesh.vertex_of_panel)]
+        e_uv = np.linalg.norm(puv[faces] - puv[np.roll(faces, 1, axis=1)], axis=-1).ravel()
+        e_3d = np.linalg.norm(vert[faces] - vert[np.roll(faces, 1, axis=1)], axis=-1).ravel()
+        scale = float(np.median(e_3d[e_uv > 0] / e_uv[e_uv > 0]))
+
+        def field(uv: np.ndarray, p: int) -> np.ndarray:
+            """Cut values (UV units, > 0 cut) at points ``uv (N, 2)`` of panel ``p``."""
+            side = np.full(len(uv), 1 if p == 0 else -1)
+            if not valid[p].any():
+                return np.full(len(uv), -1.0)
+            pos = panel_positions_from_uv_map(uv, side, uv_map, valid)
+            with torch.no_grad():
+                dist = silhouette(torch.from_numpy(pos.astype(np.float32)), reduce="min").numpy()
+            out = (dist.astype(np.float64) - level) / scale
+            # the centres of observed cells (where U~ was seen) are kept; the rest of an observed
+            # cell's square is extrapolated fabric and may be cut like any other
+            row, col = uv_to_cell(uv, r)
+            i, j = np.floor(row + 0.5).astype(np.int64), np.floor(col + 0.5).astype(np.int64)
+            near = (np.abs(row - i) < 0.25) & (np.abs(col - j) < 0.25) & (i >= 0) & (i < r) & (j >= 0) & (j < r)
+            seen = near.copy()
+            seen[near] = partial_mask[p, i[near], j[near]]
+            return np.where(seen, np.minimum(out, -1.0 / r), out)
+
+        g = int(_get(self.config, "grid_resolution"))
+        nodes = grid_nodes(g).reshape(-1, 2)
+        cut = np.stack([field(nodes, p).reshape(g + 1, g + 1) for p in (0, 1)])
+        u, v = cell_centers(r)
+        centres = np.stack(np.meshgrid(u, v), axis=-1).reshape(-1, 2)
+        keep = np.stack([field(centres, p).reshape(r, r) <= 0 for p in (0, 1)])
+        panel_mask = rest.panel_mask & keep
+        removed = rest.panel_mask & ~keep
+        if not panel_mask[0].any() or not panel_mask[1].any():
+            raise NumericalError("the DISP silhouette cut removed a whole panel; raise garment_prior.carve_cut "
+                                 "or set it to 0")
+        cut_rest = self._rest_from_fit(_Fitted(torch.as_tensor(rest.latent), torch.as_tensor(panel_mask)),
+                                       category, self._anchor(category, body), cut=cut)
+        rest = RestGarment(rest.latent, panel_mask, cut_rest.mesh)
+        uv_mask = uv_mask & panel_mask
+        uv_map = np.where(uv_mask[:, None], uv_map, -1.0).astype(np.float32)
+        timings["cut"] = time.perf_counter() - t0
+        self.last_cut = removed  # cells of M whose centre the cut removes (observed ones never)
+        return rest, uv_map, uv_mask
 
     def fit(self, partial, category: str, body):
         """Recover z*, M, G_rest from M~ and complete U~ into U^ and G (paper Sec. 4.3.1-2).
@@ -725,6 +808,13 @@ class DISPPrior:
             rest, uv_map, uv_mask = self._carve(partial, category, body, rest, uv_map, uv_mask, silhouette,
                                                 timings)
             rest_mesh = rest.mesh
+        # 3c. (not in the paper) silhouette cut of the pattern.
+        self.last_cut = None
+        if float(_get(cfg, "carve_cut")) > 0:
+            if silhouette is None:
+                silhouette = _silhouette_distance(partial)
+            rest, uv_map, uv_mask = self._cut(partial, category, body, rest, uv_map, uv_mask, silhouette, timings)
+            rest_mesh = rest.mesh
 
         # 4. G: the vertices of G_rest moved onto U^.
         t0 = time.perf_counter()
@@ -733,6 +823,14 @@ class DISPPrior:
         self.timings = timings
 
         return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
+
+
+@dataclass
+class _Fitted:
+    """A latent and its panel mask, as ``_rest_from_fit`` reads a ``LatentFitResult``."""
+
+    latent: Any
+    panel_mask: Any
 
 
 def _silhouette_distance(partial):

@@ -193,7 +193,8 @@ def sew_panels(panel_uv: np.ndarray, panel_side: np.ndarray, boundary_label: np.
 def rest_garment_from_latent(model: ISPModel, z: torch.Tensor, category: str | int | None = None,
                              grid_resolution: int = 64, max_weld_distance: float | None = None,
                              seam_labels: Sequence[int] | None = None,
-                             anchor: np.ndarray | None = None) -> RestGarmentMesh:
+                             anchor: np.ndarray | None = None,
+                             cut: np.ndarray | None = None) -> RestGarmentMesh:
     """Rest-state garment mesh ``G_bar`` of a latent code: meshed, sewn, lifted by the atlas.
 
     Args:
@@ -207,12 +208,16 @@ def rest_garment_from_latent(model: ISPModel, z: torch.Tensor, category: str | i
             ``config.rest_anchor == "joint"`` pass the rest body's anchor joint
             (``dmap.isp.anchor.rest_anchor_point``) to place the garment on that body; ``None``
             leaves the positions in the model's frame (relative to the anchor for such a model).
+        cut: ``(2, G + 1, G + 1)`` values at the grid nodes (front, back; rows along ``v``) of a
+            region to cut out of the pattern, positive inside it and in the SDF's UV units: the
+            panels are meshed from ``max(s, cut)``, i.e. where both the ISP and ``cut`` put fabric
+            (``grid_nodes(G)`` gives the nodes' UV points).
 
     Returns:
         The mesh (see :class:`RestGarmentMesh`).
 
     Raises:
-        ValueError: a panel of ``z`` is empty on the grid.
+        ValueError: a panel of ``z`` is empty on the grid, or ``cut`` has the wrong shape.
     """
     model.eval()
     device = model.position_mean.device
@@ -221,6 +226,11 @@ def rest_garment_from_latent(model: ISPModel, z: torch.Tensor, category: str | i
     nodes = torch.as_tensor(grid_nodes(g).reshape(-1, 2), dtype=torch.float32, device=device)
     node_sdf, _ = model.pattern(nodes, z, category)
     node_sdf = node_sdf.cpu().numpy().astype(np.float64)
+    if cut is not None:
+        cut = np.asarray(cut, np.float64)
+        if cut.shape != (2, g + 1, g + 1):
+            raise ValueError(f"rest_garment_from_latent: cut must be (2, {g + 1}, {g + 1}), got {cut.shape}")
+        node_sdf = np.maximum(node_sdf, cut.reshape(2, -1).T)
     uvs, sides, faces = [], [], []
     offset = 0
     for p, side in ((0, 1), (1, -1)):

@@ -267,6 +267,28 @@ def test_rest_garment_from_latent(trained):
     assert (np.sign(n[:, 2]) == side).mean() > 0.95
 
 
+def test_rest_garment_cut_removes_the_region(trained):
+    """``cut``: the panels are meshed from max(s, cut), so a half-plane cut leaves no vertex beyond
+    its line, snaps the new boundary onto it and keeps the rest of the pattern as it was."""
+    from dmap.isp.sdf import grid_nodes
+
+    model, _, _ = trained
+    z = model.latents.weight[0].detach()
+    g = 32
+    plain = rest_garment_from_latent(model, z, grid_resolution=g)
+    u = grid_nodes(g)[..., 0]
+    cut = np.stack([u - 0.1, np.full_like(u, -1.0)])  # the front panel loses u > 0.1
+    cut_mesh = rest_garment_from_latent(model, z, grid_resolution=g, cut=cut)
+    front = cut_mesh.panel_side == 1
+    assert cut_mesh.panel_uv[front, 0].max() <= 0.1 + 1e-5
+    assert np.isclose(cut_mesh.panel_uv[front, 0], 0.1, atol=1e-5).sum() >= 3  # boundary on the line
+    assert (plain.panel_uv[plain.panel_side == 1, 0] > 0.2).any()  # there was fabric to cut
+    back = lambda m: m.panel_uv[m.panel_side == -1]  # noqa: E731
+    np.testing.assert_array_equal(back(cut_mesh), back(plain))
+    with pytest.raises(ValueError, match="cut must be"):
+        rest_garment_from_latent(model, z, grid_resolution=g, cut=cut[:, :-1])
+
+
 def test_panels_from_synth_pattern():
     from dmap.isp import panels_from_pattern, pattern_label_names
     from dmap.synth.patterns import sample_pattern

@@ -423,15 +423,16 @@ def test_silhouette_guidance_keeps_the_garment_inside_the_masks(registry, bundle
     _one_line(e)
 
 
-def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
-    """carve_distance > 0: the pattern loses the fabric that G places outside every view's mask.
+def _short_trousers(registry, bundle):
+    """The fixture trousers with masks cut at the height of the median observed cell and the cells
+    below it dropped from M~: the latent fit grows legs that the cut masks call free space.
 
-    The trousers' masks are cut at the height of the median observed cell and the cells below it
-    are dropped from M~, so the latent fit grows legs that the cut masks call free space; carving
-    refits them away. The observed cells stay, and U^ stays defined on every cell of the new M."""
+    Returns:
+        ``(observations, partial, keep, silhouettes)``: the full observations, the cut
+        ``PartialUVMap``, its mask and the cut garment masks.
+    """
     import torch
 
-    from dmap.geometry.silhouette import SilhouetteDistance
     from dmap.io import load_input
     from dmap.types import PartialUVMap
 
@@ -451,9 +452,21 @@ def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
         m = np.asarray(m, bool).copy()
         m[cut:] = False
         sils[view] = m
-    partial = PartialUVMap(pos, keep, full.camera, sils)
-    sil = SilhouetteDistance(full.camera, sils)
+    return obs, PartialUVMap(pos, keep, full.camera, sils), keep, sils
+
+
+def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
+    """carve_distance > 0: the pattern loses the fabric that G places outside every view's mask.
+
+    On the short trousers (``_short_trousers``) carving refits the grown legs away. The observed
+    cells stay, and U^ stays defined on every cell of the new M."""
+    import torch
+
+    from dmap.geometry.silhouette import SilhouetteDistance
     from dmap_plugins.disp import DISPPrior
+
+    obs, partial, keep, sils = _short_trousers(registry, bundle)
+    sil = SilhouetteDistance(partial.camera, sils)
 
     free, panel, carved = {}, {}, {}
     runs = {"off": dict(carve_distance=0.0), "unguarded": dict(carve_distance=0.005, carve_trade=1e9),
@@ -481,3 +494,38 @@ def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
     assert free["unguarded"] < 0.9 * free["off"], free
     covered = {name: int((m & keep).sum()) for name, m in panel.items()}
     assert covered["guarded"] >= covered["off"] > covered["unguarded"], covered
+
+
+def test_silhouette_cut_follows_the_masks(registry, bundle):
+    """carve_cut > 0: G_rest is meshed again from the SDF raised to the free-space distance, so the
+    grown legs of the short trousers are cut at the masks' edge without a refit; the centres of the
+    observed cells stay in M, z* is unchanged and U^ is defined on every cell of the cut M."""
+    import torch
+
+    from dmap.geometry.silhouette import SilhouetteDistance
+    from dmap_plugins.disp import DISPPrior
+
+    obs, partial, keep, sils = _short_trousers(registry, bundle)
+    sil = SilhouetteDistance(partial.camera, sils)
+    free, results = {}, {}
+    for name, level in (("off", 0.0), ("cut", 0.003)):
+        prior = DISPPrior(_fast_config(bundle, steps=3, keep_observed=True, carve_cut=level))
+        result = results[name] = prior.fit(partial, "trousers", obs.body)
+        v = torch.as_tensor(np.asarray(result.posed.mesh.vertices), dtype=torch.float32)
+        free[name] = float((sil(v, reduce="min") > 0.006).float().mean())
+        assert ("cut" in prior.timings) == (name == "cut")
+        assert (prior.last_cut is None) == (name == "off")
+    rest, posed = results["cut"].rest, results["cut"].posed
+    removed = prior.last_cut
+    assert removed.any() and not (removed & keep).any() and not (rest.panel_mask & removed).any()
+    assert (rest.panel_mask & keep).sum() == (results["off"].rest.panel_mask & keep).sum()
+    np.testing.assert_array_equal(rest.latent, results["off"].rest.latent)
+    np.testing.assert_array_equal(posed.uv_mask, rest.panel_mask & results["off"].posed.uv_mask)
+    np.testing.assert_array_equal(posed.mesh.faces, rest.mesh.faces)
+    assert (np.asarray(posed.uv_map).transpose(0, 2, 3, 1)[~posed.uv_mask] == -1.0).all()
+    # measured: 48% -> 5.6% of the vertices (keep_observed: the 3-step completion of the tiny prior
+    # would otherwise move observed cells, whose centres are never cut, far into free space)
+    assert free["off"] > 0.05, free  # the grown legs
+    assert free["cut"] < 0.25 * free["off"], free
+    with pytest.raises(ConfigError, match="carve_cut"):
+        DISPPrior(_fast_config(bundle, carve_cut=-1.0))
