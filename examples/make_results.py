@@ -25,7 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 NOTES_HEADING = "## Reading these numbers"  # from here on docs/results.md is written by hand
 
-NO_CARVING = ["garment_prior.carve_distance=0", "garment_prior.hinge_margin=0"]  # disp_from_skinned before carving
+NO_CARVING = ["garment_prior.carve_distance=0", "garment_prior.hinge_margin=0",  # disp_from_skinned before carving
+              "garment_prior.carve_cut=0"]
 
 CONFIGS = [
     ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
@@ -59,9 +60,11 @@ CONFIGS = [
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
       "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2",
       "garment_prior.grid_resolution=128"]),
-    ("Without silhouette carving and hinge margin: DISP prior started from the skinned ISP rest garment, front and back observed",
+    ("Without the silhouette cut (carving and hinge margin only): DISP prior started from the skinned ISP rest garment, front and back observed",
+     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.carve_cut=0"]),
+    ("Without silhouette carving, cut and hinge margin: DISP prior started from the skinned ISP rest garment, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", *NO_CARVING]),
-    ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128), without carving and margin: DISP prior started from the skinned ISP rest garment, front and back observed",
+    ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128), without carving, cut and margin: DISP prior started from the skinned ISP rest garment, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.grid_resolution=64", *NO_CARVING]),
     ("Rest-mesh grid 128: DISP prior (the paper's completion from noise), front and back observed",
      ["garment_prior=disp", "garment_prior.grid_resolution=128"]),
@@ -69,7 +72,7 @@ CONFIGS = [
      ["garment_prior=nearest_fill", "pipeline.uv_cell_rule=linear"]),
     ("U~ cells by the local-plane rule: nearest fill in the ISP-fitted pattern, front and back observed",
      ["garment_prior=nearest_fill", "garment_prior.rest_from=isp", "pipeline.uv_cell_rule=linear"]),
-    ("U~ cells by the local-plane rule: DISP prior started from the skinned ISP rest garment, with the free-space term, without carving and margin, front and back observed",
+    ("U~ cells by the local-plane rule: DISP prior started from the skinned ISP rest garment, with the free-space term, without carving, cut and margin, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", "pipeline.uv_cell_rule=linear", *NO_CARVING]),
 ]
 

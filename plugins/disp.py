@@ -172,7 +172,9 @@ class DISPConfig:
             ``dmap.isp.meshing.rest_garment_from_latent``, ``cut``) and G_rest is meshed again,
             so the new boundary follows the silhouette between the grid nodes. The centres of
             observed cells are never cut (the rest of their square, which the hinge margin adds
-            and ``U^`` extrapolates, may be). Unlike carving it needs no refit and reaches notches that the
+            and ``U^`` extrapolates, may be). Faces of the cut mesh whose centroid on ``U^`` is
+            still further out are dropped: their corners lie on two parts that are each on the
+            masks (a sleeve and the torso, two legs), so they span the gap between them. Unlike carving it needs no refit and reaches notches that the
             ISP's latent space cannot draw (an underarm or crotch corner); ``z*`` then describes
             the pattern before the cut (``RestGarment.panel_mask`` and ``mesh`` are the cut one).
         seed: seed of the sampler's noise.
@@ -651,7 +653,7 @@ class DISPPrior:
         import torch
 
         from dmap._checks import to_numpy
-        from dmap.geometry.garment import panel_positions_from_uv_map
+        from dmap.geometry.garment import keep_faces, panel_positions_from_uv_map, posed_mesh_from_uv_map
         from dmap.geometry.uvmap import cell_centers, uv_to_cell
         from dmap.isp.sdf import grid_nodes
         from dmap.types import RestGarment
@@ -701,9 +703,18 @@ class DISPPrior:
                                  "or set it to 0")
         cut_rest = self._rest_from_fit(_Fitted(torch.as_tensor(rest.latent), torch.as_tensor(panel_mask)),
                                        category, self._anchor(category, body), cut=cut)
-        rest = RestGarment(rest.latent, panel_mask, cut_rest.mesh)
         uv_mask = uv_mask & panel_mask
         uv_map = np.where(uv_mask[:, None], uv_map, -1.0).astype(np.float32)
+        # faces whose centroid on U^ is still out (their corners lie on two parts that are each on
+        # the masks, a sleeve and the torso, two legs: they span the gap) are dropped
+        posed = posed_mesh_from_uv_map(cut_rest.mesh, uv_map, uv_mask)
+        centroids = np.asarray(posed.vertices, np.float32)[np.asarray(posed.mesh_faces)].mean(axis=1)
+        with torch.no_grad():
+            spanning = silhouette(torch.from_numpy(centroids), reduce="min").numpy() > level
+        mesh = cut_rest.mesh
+        if spanning.any() and not spanning.all():
+            mesh = keep_faces(mesh, ~spanning)
+        rest = RestGarment(rest.latent, panel_mask, mesh)
         timings["cut"] = time.perf_counter() - t0
         self.last_cut = removed  # cells of M whose centre the cut removes (observed ones never)
         return rest, uv_map, uv_mask

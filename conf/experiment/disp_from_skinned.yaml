@@ -8,7 +8,10 @@
 # The Eq. (z) hinge has a margin of half a UV cell (2 / 64 / 2), so the panels reach the outer edge of
 # their observed cells, and silhouette carving then refits the pattern without the fabric that U^
 # puts in free space (webs between the legs and under the arms; plugins/disp.py: carve_distance).
-# docs/results.md measures it against the nearest fill and the ISP baseline, with and without carving.
+# Last, the silhouette cut meshes G_rest again without the fabric that U^ still places more than
+# 3 mm (half a pixel of the synthetic renders) outside every view's mask, at sub-cell precision
+# (carve_cut). docs/results.md measures it against the nearest fill and the ISP baseline, with and
+# without carving and the cut.
 garment_prior:
   start: skinned_rest
   strength: 0.05
@@ -17,3 +20,4 @@ garment_prior:
   grid_resolution: 128
   hinge_margin: 0.0156
   carve_distance: 0.005
+  carve_cut: 0.003

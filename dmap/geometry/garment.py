@@ -31,7 +31,7 @@ from dmap.errors import InputError
 from dmap.geometry.uvmap import SENTINEL, sample_uv_map, side_to_panel, uv_to_cell
 from dmap.types import GarmentMeshData
 
-__all__ = ["posed_mesh_from_uv_map", "panel_positions_from_uv_map"]
+__all__ = ["keep_faces", "posed_mesh_from_uv_map", "panel_positions_from_uv_map"]
 
 BOUNDARY_MODES = ("linear", "nearest")
 _RIDGE = 1e-3  # ridge on the slopes of the boundary fit (cell units), see the module docstring
@@ -222,3 +222,38 @@ def posed_mesh_from_uv_map(rest_mesh: GarmentMeshData, uv_map: Any,
         faces=to_numpy(rest_mesh.faces),
         vertex_of_panel=vop,
     )
+
+
+def keep_faces(mesh: GarmentMeshData, keep: Any) -> GarmentMeshData:
+    """The mesh with only the faces ``keep`` selects, and the vertices they use.
+
+    Panel vertices and welded vertices that no kept face uses are dropped and the rest renumbered
+    in their old order (so a welded vertex keeps its panel vertices).
+
+    Args:
+        mesh: the garment mesh.
+        keep: ``(F,)`` bool, one per face.
+
+    Returns:
+        A new :class:`GarmentMeshData` of the same category.
+
+    Raises:
+        InputError: ``keep`` has the wrong shape or keeps no face.
+    """
+    keep = np.asarray(to_numpy(keep)).astype(bool)
+    faces = np.asarray(mesh.faces, np.int64)
+    if keep.shape != (len(faces),):
+        raise InputError(f"keep_faces: keep must be ({len(faces)},) bool, got {keep.shape}")
+    if not keep.any():
+        raise InputError("keep_faces: no face is kept")
+    faces = faces[keep]
+    used = np.zeros(len(mesh.panel_uv), bool)
+    used[faces.ravel()] = True
+    panel_index = np.cumsum(used) - 1
+    vop = np.asarray(mesh.vertex_of_panel, np.int64)[used]
+    welded_used = np.zeros(len(mesh.vertices), bool)
+    welded_used[vop] = True
+    welded_index = np.cumsum(welded_used) - 1
+    return GarmentMeshData(category=mesh.category, vertices=np.asarray(mesh.vertices)[welded_used],
+                           panel_uv=np.asarray(mesh.panel_uv)[used], panel_side=np.asarray(mesh.panel_side)[used],
+                           faces=panel_index[faces], vertex_of_panel=welded_index[vop])
