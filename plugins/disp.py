@@ -174,9 +174,10 @@ class DISPConfig:
             observed cells are never cut (the rest of their square, which the hinge margin adds
             and ``U^`` extrapolates, may be). Faces of the cut mesh whose centroid on ``U^`` is
             still further out are dropped: their corners lie on two parts that are each on the
-            masks (a sleeve and the torso, two legs), so they span the gap between them. Unlike carving it needs no refit and reaches notches that the
-            ISP's latent space cannot draw (an underarm or crotch corner); ``z*`` then describes
-            the pattern before the cut (``RestGarment.panel_mask`` and ``mesh`` are the cut one).
+            masks (a sleeve and the torso, two legs), so they span the gap between them. Unlike
+            carving it needs no refit and reaches notches that the ISP's latent space cannot draw
+            (an underarm or crotch corner); ``z*`` then describes the pattern before the cut
+            (``RestGarment.panel_mask`` and ``mesh`` are the cut one).
         seed: seed of the sampler's noise.
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
         threads: torch CPU threads (0 = leave torch's setting).
@@ -488,16 +489,19 @@ class DISPPrior:
             NumericalError: NaN in the latent fit, an empty fitted panel, or a pattern that cannot
                 be meshed.
         """
+        self._check_inputs(partial, category)
+        return self._fit_rest(partial, category, self._anchor(category, body), timings)
+
+    def _fit_rest(self, partial, category: str, anchor, timings: dict | None = None):
+        """:meth:`fit_rest` with the rest anchor point already found (``_anchor``)."""
         import numpy as np
         import torch
 
         from dmap._checks import to_numpy
         from dmap.isp.fit import fit_latent_to_mask
 
-        self._check_inputs(partial, category)
         timings = {} if timings is None else timings
         isp, isp_category = self._isp(category)
-        anchor = self._anchor(category, body)
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
 
         # 1. Eq. (z): z* and the complete panel mask M.
@@ -529,15 +533,13 @@ class DISPPrior:
                                init=str(_get(cfg, "init")), hinge_margin=float(_get(cfg, "hinge_margin")),
                                outside_weight=float(_get(cfg, "carve_weight")))
 
-    def _rest_from_fit(self, fitted, category: str, anchor, timings: dict | None = None, cut=None):
+    def _rest_from_fit(self, fitted, category: str, anchor, timings: dict | None = None):
         """Checks a latent fit and meshes its pattern into ``RestGarment(z*, M, G_rest)``."""
         import numpy as np
         import torch
 
-        from dmap.isp.meshing import rest_garment_from_latent
         from dmap.types import RestGarment
 
-        isp, isp_category = self._isp(category)
         z = fitted.latent
         if not bool(torch.isfinite(z).all()):
             raise NumericalError("the DISP latent fit (Eq. z) produced NaN; lower garment_prior.lr")
@@ -547,18 +549,26 @@ class DISPPrior:
             raise NumericalError(f"the DISP latent fit left the {empty[0]} panel empty; lower "
                                  "garment_prior.lambda_area or check the partial mask")
         t0 = time.perf_counter()
-        try:
-            rest_mesh = rest_garment_from_latent(isp, z, isp_category, int(_get(self.config, "grid_resolution")),
-                                                 anchor=anchor, cut=cut).to_mesh_data(category)
-        except ValueError as exc:
-            raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
-                                 "garment_prior.grid_resolution or lower lambda_area") from None
+        rest_mesh = self._mesh_pattern(z, category, anchor)
         if timings is not None:
             timings["rest_mesh"] = time.perf_counter() - t0
         latent = z.detach().cpu().numpy().astype(np.float32).reshape(-1)
         return RestGarment(latent, panel_mask, rest_mesh)
 
-    def _carve(self, partial, category: str, body, rest, uv_map, uv_mask, silhouette, timings: dict):
+    def _mesh_pattern(self, z, category: str, anchor, cut=None):
+        """G_rest of the latent ``z`` (``GarmentMeshData``), optionally cut (``rest_garment_from_latent``)."""
+        from dmap.isp.meshing import rest_garment_from_latent
+
+        isp, isp_category = self._isp(category)
+        try:
+            return rest_garment_from_latent(isp, z, isp_category,
+                                            int(_get(self.config, "grid_resolution")), anchor=anchor,
+                                            cut=cut).to_mesh_data(category)
+        except ValueError as exc:
+            raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
+                                 "garment_prior.grid_resolution or lower lambda_area") from None
+
+    def _carve(self, partial, category: str, anchor, rest, uv_map, uv_mask, silhouette, timings: dict):
         """Silhouette carving (``carve_distance``): refits z* with the UV cells under the faces of G
         that lie in free space marked as outside the panels, and re-meshes G_rest.
 
@@ -577,7 +587,6 @@ class DISPPrior:
 
         cfg = self.config
         isp, isp_category = self._isp(category)
-        anchor = self._anchor(category, body)
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
         r = partial_mask.shape[-1]
         threshold = float(_get(cfg, "carve_distance"))
@@ -641,7 +650,7 @@ class DISPPrior:
         self.last_carved = outside
         return rest, out, rest.panel_mask.copy()
 
-    def _cut(self, partial, category: str, body, rest, uv_map, uv_mask, silhouette, timings: dict):
+    def _cut(self, partial, category: str, anchor, rest, uv_map, uv_mask, silhouette, timings: dict):
         """Silhouette cut (``carve_cut``): re-meshes G_rest from the panel SDF raised to the
         free-space distance of ``U^`` at the meshing grid's nodes.
 
@@ -701,17 +710,15 @@ class DISPPrior:
         if not panel_mask[0].any() or not panel_mask[1].any():
             raise NumericalError("the DISP silhouette cut removed a whole panel; raise garment_prior.carve_cut "
                                  "or set it to 0")
-        cut_rest = self._rest_from_fit(_Fitted(torch.as_tensor(rest.latent), torch.as_tensor(panel_mask)),
-                                       category, self._anchor(category, body), cut=cut)
+        mesh = self._mesh_pattern(rest.latent, category, anchor, cut=cut)
         uv_mask = uv_mask & panel_mask
         uv_map = np.where(uv_mask[:, None], uv_map, -1.0).astype(np.float32)
         # faces whose centroid on U^ is still out (their corners lie on two parts that are each on
         # the masks, a sleeve and the torso, two legs: they span the gap) are dropped
-        posed = posed_mesh_from_uv_map(cut_rest.mesh, uv_map, uv_mask)
+        posed = posed_mesh_from_uv_map(mesh, uv_map, uv_mask)
         centroids = np.asarray(posed.vertices, np.float32)[np.asarray(posed.mesh_faces)].mean(axis=1)
         with torch.no_grad():
             spanning = silhouette(torch.from_numpy(centroids), reduce="min").numpy() > level
-        mesh = cut_rest.mesh
         if spanning.any() and not spanning.all():
             mesh = keep_faces(mesh, ~spanning)
         rest = RestGarment(rest.latent, panel_mask, mesh)
@@ -752,7 +759,9 @@ class DISPPrior:
 
             frame = body_frame(body)
         timings: dict[str, float] = {}
-        rest = self.fit_rest(partial, category, timings, body)
+        self._check_inputs(partial, category)
+        anchor = self._anchor(category, body)
+        rest = self._fit_rest(partial, category, anchor, timings)
         panel_mask, rest_mesh = rest.panel_mask, rest.mesh
         partial_mask = np.asarray(to_numpy(partial.mask)).astype(bool)
         partial_uv = np.asarray(to_numpy(partial.positions), dtype=np.float32)
@@ -796,7 +805,7 @@ class DISPPrior:
             to_world=None if frame is None else (frame.rotation, np.asarray(frame.translation)),
             return_guidance=True)
         self.last_guidance = guidance
-        self.last_carved = None
+        self.last_carved = self.last_cut = None
         uv_map = uv_map.numpy().astype(np.float32)
         uv_mask = uv_mask.numpy().astype(bool)
         if base is not None:  # back to positions; the skinned rest garment exists inside M and M~ only
@@ -812,20 +821,16 @@ class DISPPrior:
                                  "garment_prior.output_mask=panel")
         timings["uv_completion"] = time.perf_counter() - t0
 
-        # 3b. (not in the paper) silhouette carving of the pattern.
-        if float(_get(cfg, "carve_distance")) > 0:
-            if silhouette is None:
-                silhouette = _silhouette_distance(partial)
-            rest, uv_map, uv_mask = self._carve(partial, category, body, rest, uv_map, uv_mask, silhouette,
+        # 3b, 3c. (not in the paper) silhouette carving and cut of the pattern.
+        carve, cut = float(_get(cfg, "carve_distance")) > 0, float(_get(cfg, "carve_cut")) > 0
+        if (carve or cut) and silhouette is None:
+            silhouette = _silhouette_distance(partial)
+        if carve:
+            rest, uv_map, uv_mask = self._carve(partial, category, anchor, rest, uv_map, uv_mask, silhouette,
                                                 timings)
-            rest_mesh = rest.mesh
-        # 3c. (not in the paper) silhouette cut of the pattern.
-        self.last_cut = None
-        if float(_get(cfg, "carve_cut")) > 0:
-            if silhouette is None:
-                silhouette = _silhouette_distance(partial)
-            rest, uv_map, uv_mask = self._cut(partial, category, body, rest, uv_map, uv_mask, silhouette, timings)
-            rest_mesh = rest.mesh
+        if cut:
+            rest, uv_map, uv_mask = self._cut(partial, category, anchor, rest, uv_map, uv_mask, silhouette, timings)
+        rest_mesh = rest.mesh
 
         # 4. G: the vertices of G_rest moved onto U^.
         t0 = time.perf_counter()
@@ -834,14 +839,6 @@ class DISPPrior:
         self.timings = timings
 
         return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
-
-
-@dataclass
-class _Fitted:
-    """A latent and its panel mask, as ``_rest_from_fit`` reads a ``LatentFitResult``."""
-
-    latent: Any
-    panel_mask: Any
 
 
 def _silhouette_distance(partial):
