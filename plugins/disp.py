@@ -12,8 +12,8 @@ model ``epsilon_theta`` over UV position maps (posed garment). Fitting it to the
    ``M~``) and ``M`` by the guidance of Eqs. (guided_loss, guidance)
    (``dmap.diffusion.guidance.complete_uv_map``);
    optionally (not in the paper, ``carve_distance > 0``) **carving**: the cells under faces that
-   ``U^`` puts in free space (outside every view's garment mask) are marked outside the panels,
-   ``z*`` is refitted with them and ``G_rest`` meshed again (timing key ``"carve"``); and (not in
+   ``U^`` puts in free space (outside the garment masks of the views that can see it) are marked
+   outside the panels, ``z*`` is refitted with them and ``G_rest`` meshed again (timing key ``"carve"``); and (not in
    the paper, ``carve_cut > 0``) the **cut**: ``G_rest`` meshed again from the SDF raised to the
    free-space distance of ``U^``, so the outline follows the masks (timing key ``"cut"``);
 4. **posed mesh** -- ``G``: every vertex of ``G_rest`` reads ``U^`` at its pattern point, seams averaged
@@ -145,10 +145,21 @@ class DISPConfig:
             views (``PartialUVMap.silhouettes``), in proportion to how far out it is up to 5 cm
             and with a bounded pull beyond (a Huber penalty; ``dmap.diffusion.guidance.DISPGuidance``,
             ``dmap.geometry.silhouette.SilhouetteDistance``).
+        free_space_occlusion: the body hides fabric (default on; ``false`` is the behaviour
+            before it existed): where a view shows the body, a point more than 5 mm behind the
+            body's surface (the body estimate's depth image, ``BodyEstimate.depth_front`` /
+            ``depth_back``) is hidden in that view, which then says nothing about it, in the
+            free-space term, carving and the cut alike; carving and the cut then take the
+            *maximum* over the views (out as soon as a view that can see the point shows free
+            space there) instead of the minimum. Without it the front mask pulls fabric that only
+            the back view sees (a back hem behind the thighs, the inside of a collar behind the
+            neck, the back of a sleeve behind the arm) towards the front garment pixels, and the
+            hem ends short.
         carve_distance: silhouette carving (not in the paper; 0 = off), in metres. After the
             completion, each face of G whose centroid lies further than this outside the garment
             masks of *every* view (free space; the minimum over the views, so fabric that the
-            body hides in one view is kept) marks the UV cell under its pattern centroid as
+            body hides in one view is kept; with ``free_space_occlusion`` the maximum over the
+            views that can see it) marks the UV cell under its pattern centroid as
             outside the panels (unless the cell is observed); z* is refitted from the first z*
             with the mirrored hinge on those cells (``dmap.isp.fit.fit_latent_to_mask``,
             ``outside_mask``) and G_rest is meshed again; G reads the same ``U^``. It removes
@@ -167,7 +178,8 @@ class DISPConfig:
             trouser leg in place.)
         carve_cut: silhouette cut (not in the paper; 0 = off), in metres. After the completion
             (and carving, if on), the pattern is cut where the garment that ``U^`` places there
-            lies further than this outside the masks of every view: the panel SDF is raised to
+            lies further than this outside the masks (of every view, or with
+            ``free_space_occlusion`` of any view that can see it): the panel SDF is raised to
             the free-space distance of each meshing-grid node's point on ``U^`` (in UV units,
             ``dmap.isp.meshing.rest_garment_from_latent``, ``cut``) and G_rest is meshed again,
             so the new boundary follows the silhouette between the grid nodes. The centres of
@@ -207,6 +219,7 @@ class DISPConfig:
     skin_smoothing: int = 50
     keep_observed: bool = False
     silhouette_weight: float = 0.0
+    free_space_occlusion: bool = True
     carve_distance: float = 0.0
     carve_rounds: int = 2
     carve_weight: float = 10.0
@@ -600,7 +613,7 @@ class DISPPrior:
             pos = panel_positions_from_uv_map(puv, pside, uv_map, uv_mask & rest.panel_mask)
             centroids = torch.from_numpy(pos[faces].mean(axis=1).astype(np.float32))
             with torch.no_grad():
-                free = silhouette(centroids, reduce="min").numpy() > threshold
+                free = _outside(silhouette, centroids).numpy() > threshold
             # the UV cell under each free face's centroid, unless observed or already outside
             row, col = uv_to_cell(puv[faces[free]].mean(axis=1), r)
             i = np.clip(np.floor(row + 0.5).astype(np.int64), 0, r - 1)
@@ -688,7 +701,7 @@ class DISPPrior:
                 return np.full(len(uv), -1.0)
             pos = panel_positions_from_uv_map(uv, side, uv_map, valid)
             with torch.no_grad():
-                dist = silhouette(torch.from_numpy(pos.astype(np.float32)), reduce="min").numpy()
+                dist = _outside(silhouette, torch.from_numpy(pos.astype(np.float32))).numpy()
             out = (dist.astype(np.float64) - level) / scale
             # the centres of observed cells (where U~ was seen) are kept; the rest of an observed
             # cell's square is extrapolated fabric and may be cut like any other
@@ -718,7 +731,7 @@ class DISPPrior:
         posed = posed_mesh_from_uv_map(mesh, uv_map, uv_mask)
         centroids = np.asarray(posed.vertices, np.float32)[np.asarray(posed.mesh_faces)].mean(axis=1)
         with torch.no_grad():
-            spanning = silhouette(torch.from_numpy(centroids), reduce="min").numpy() > level
+            spanning = _outside(silhouette, torch.from_numpy(centroids)).numpy() > level
         if spanning.any() and not spanning.all():
             mesh = keep_faces(mesh, ~spanning)
         rest = RestGarment(rest.latent, panel_mask, mesh)
@@ -791,7 +804,7 @@ class DISPPrior:
         silhouette_weight = float(_get(cfg, "silhouette_weight"))
         silhouette = None
         if silhouette_weight > 0:
-            silhouette = _silhouette_distance(partial)
+            silhouette = _silhouette_distance(partial, body if _get(cfg, "free_space_occlusion") else None)
         uv_map, uv_mask, guidance = complete_uv_map(
             w.prior, partial_uv, partial_mask, panel_mask, category, w.normaliser,
             schedule=w.schedule, sampler=str(_get(cfg, "sampler")), steps=int(_get(cfg, "steps")),
@@ -824,7 +837,7 @@ class DISPPrior:
         # 3b, 3c. (not in the paper) silhouette carving and cut of the pattern.
         carve, cut = float(_get(cfg, "carve_distance")) > 0, float(_get(cfg, "carve_cut")) > 0
         if (carve or cut) and silhouette is None:
-            silhouette = _silhouette_distance(partial)
+            silhouette = _silhouette_distance(partial, body if _get(cfg, "free_space_occlusion") else None)
         if carve:
             rest, uv_map, uv_mask = self._carve(partial, category, anchor, rest, uv_map, uv_mask, silhouette,
                                                 timings)
@@ -841,15 +854,32 @@ class DISPPrior:
         return PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask))
 
 
-def _silhouette_distance(partial):
-    """The free-space term's distance images from the partial map's camera and garment masks."""
+def _outside(silhouette, points):
+    """Carving's and the cut's free-space distance of ``points`` (torch ``(N, 3)``).
+
+    Without occluders, the minimum over the views: a view whose body hides the point would count
+    it as outside. With them (``free_space_occlusion``) a view that cannot see the point already
+    says 0, so the maximum: out as soon as one view that can see it shows free space there.
+    """
+    return silhouette(points, reduce="max" if silhouette.occluder_depth else "min")
+
+
+def _silhouette_distance(partial, body=None):
+    """The free-space term's distance images from the partial map's camera and garment masks.
+
+    With ``body`` (``free_space_occlusion``), its depth images of the views that have a mask
+    mark where the body hides fabric.
+    """
     from dmap.geometry.silhouette import SilhouetteDistance
 
     if getattr(partial, "camera", None) is None or not getattr(partial, "silhouettes", None):
         raise InputError("garment_prior.silhouette_weight > 0 needs the camera and garment masks with the "
                          "partial UV map (the pipeline's back-projection provides them); set it to 0")
+    occluders = None
+    if body is not None:
+        occluders = {view: getattr(body, f"depth_{view}") for view in partial.silhouettes}
     try:
-        return SilhouetteDistance(partial.camera, partial.silhouettes)
+        return SilhouetteDistance(partial.camera, partial.silhouettes, occluders)
     except ValueError as exc:
         raise InputError(f"garment_prior.silhouette_weight: {exc}") from None
 

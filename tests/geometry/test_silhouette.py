@@ -90,5 +90,38 @@ def test_min_over_views_keeps_points_that_one_view_covers():
     assert float(sil(hole, reduce="min")[0]) == 0.0         # the back view sees garment there
     out = _point_at_pixel(35.5, 20.5)                       # free space in both views
     assert float(sil(out, reduce="min")[0]) == pytest.approx(0.055, abs=1e-6)
+    assert float(sil(out, reduce="max")[0]) == pytest.approx(0.055, abs=1e-6)
     with pytest.raises(ValueError, match="reduce"):
-        sil(out, reduce="max")
+        sil(out, reduce="median")
+
+
+def test_the_body_hides_what_lies_behind_it():
+    # the front view shows an arm (the body) over the hole in the garment mask; the back view sees
+    # no garment there (as behind a back hem that only the front view could have seen)
+    cam = _ortho()
+    front = _block_mask()
+    front[15:25, 15:25] = False
+    back = _block_mask()
+    back[15:25, 15:25] = False
+    body_depth = np.zeros((40, 40), np.float32)
+    hole = _point_at_pixel(20.5, 20.5, z=0.0)
+    d_point = float(cam.depth_of(hole, "front")[0])
+    body_depth[14:26, 14:26] = d_point - 0.05          # the arm is 5 cm in front of the point
+    plain = SilhouetteDistance(cam, {"front": front, "back": back})
+    occluded = SilhouetteDistance(cam, {"front": front, "back": back}, occluders={"front": body_depth})
+    front_only = SilhouetteDistance(cam, {"front": front}, occluders={"front": body_depth})
+    assert float(plain(hole)[0]) > 0.02                # both views count the hole as free space
+    assert float(front_only(hole)[0]) == 0.0           # hidden behind the arm: the front says nothing
+    # the back view still sees free space there: counted by sum and max, not by min
+    assert float(occluded(hole)[0]) == pytest.approx(float(plain(hole)[0]) / 2, abs=1e-6)
+    assert float(occluded(hole, reduce="max")[0]) > 0.0
+    assert float(occluded(hole, reduce="min")[0]) == 0.0
+    # a point in front of the arm would have been seen: the front view counts it
+    before = _point_at_pixel(20.5, 20.5, z=0.1)        # 10 cm nearer the front camera
+    assert float(front_only(before)[0]) > 0.02
+    # within the tolerance behind the body's surface is not hidden either
+    assert float(front_only(_point_at_pixel(20.5, 20.5, z=0.05 - 0.003))[0]) > 0.02
+    with pytest.raises(ValueError, match="occluder depth"):
+        SilhouetteDistance(cam, {"front": front}, occluders={"front": np.zeros((20, 40))})
+    with pytest.raises(ValueError, match="NaN"):
+        SilhouetteDistance(cam, {"front": front}, occluders={"front": np.full((40, 40), np.nan)})

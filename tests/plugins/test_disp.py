@@ -529,3 +529,45 @@ def test_silhouette_cut_follows_the_masks(registry, bundle):
     assert free["cut"] < 0.25 * free["off"], free
     with pytest.raises(ConfigError, match="carve_cut"):
         DISPPrior(_fast_config(bundle, carve_cut=-1.0))
+
+
+def test_free_space_occlusion_ignores_views_where_the_body_hides_the_point(registry, bundle):
+    """free_space_occlusion: the prior's free-space distance takes the body estimate's depth
+    images, so fabric behind the body (here: the body's own far side, hidden in the front view
+    outside the garment mask) is not free space for that view; carving and the cut then take the
+    maximum over the views instead of the minimum."""
+    import torch
+
+    from dmap.io import load_input
+    from dmap.types import PartialUVMap
+    from dmap_plugins.disp import _outside, _silhouette_distance
+
+    obs = _pipeline(registry, _fast_config(bundle)).run(load_input(FIXTURE / "trousers" / "000000.npz")).observations
+    full, body = obs.partial_uv, obs.body
+    front = PartialUVMap(full.positions, full.mask, full.camera, {"front": full.silhouettes["front"]})
+    plain, occluded = _silhouette_distance(front), _silhouette_distance(front, body)
+    assert set(occluded.occluder_depth) == {"front"} and not plain.occluder_depth
+    # body vertices on the far side of the body, over body pixels that the garment does not cover
+    v = torch.as_tensor(np.asarray(body.vertices), dtype=torch.float32)
+    pix, depth = full.camera.project(v, "front")
+    h, w = np.asarray(body.depth_front).shape
+    col, row = pix[:, 0].floor().long(), pix[:, 1].floor().long()
+    in_image = (col >= 0) & (col < w) & (row >= 0) & (row < h)  # the camera frames the garment
+    col, row = col.clamp(0, w - 1), row.clamp(0, h - 1)
+    body_depth = torch.as_tensor(np.asarray(body.depth_front, np.float32))[row, col]
+    garment = torch.as_tensor(np.asarray(full.silhouettes["front"], bool))[row, col]
+    hidden = in_image & (body_depth > 0) & (depth > body_depth + 0.03) & ~garment
+    assert int(hidden.sum()) > 20  # 47 here
+    far = plain(v[hidden])
+    assert float((far > 0.01).float().mean()) > 0.5      # without occlusion: free space
+    assert float(occluded(v[hidden]).abs().max()) == 0.0  # with it: the view says nothing
+    # a point in front of the body where the garment is not is free space either way
+    near = v[hidden].clone()
+    near[:, 2] = full.camera.z_front - 0.01  # 1 cm from the (orthographic) front camera
+    np.testing.assert_allclose(occluded(near).numpy(), plain(near).numpy(), atol=1e-6)
+    # carving and the cut: min over the views without occluders, max with them
+    both = _silhouette_distance(full, body)
+    pts = v[hidden]
+    np.testing.assert_allclose(_outside(both, pts).numpy(), both(pts, reduce="max").numpy())
+    plain_both = _silhouette_distance(full)
+    np.testing.assert_allclose(_outside(plain_both, pts).numpy(), plain_both(pts, reduce="min").numpy())
