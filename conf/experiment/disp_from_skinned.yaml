@@ -9,9 +9,10 @@
 # their observed cells, and silhouette carving then refits the pattern without the fabric that U^
 # puts in free space (webs between the legs and under the arms; plugins/disp.py: carve_distance).
 # Last, the silhouette cut meshes G_rest again without the fabric that U^ still places more than
-# 3 mm (half a pixel of the synthetic renders) outside every view's mask, at sub-cell precision
-# (carve_cut). docs/results.md measures it against the nearest fill and the ISP baseline, with and
-# without carving and the cut.
+# 3 mm (half a pixel of the synthetic renders) outside the masks, at sub-cell precision (carve_cut).
+# Free space respects occlusion by the body (free_space_occlusion, on by default): a view says nothing
+# about fabric behind the body's depth there. docs/results.md measures it against the nearest fill and
+# the ISP baseline, with and without occlusion, carving and the cut.
 garment_prior:
   start: skinned_rest
   strength: 0.05
