@@ -251,11 +251,11 @@ class TestGuidance:
         moved[:, 0] += 1.0  # every cell one normalised unit along +x: off the mask
         moved.requires_grad_(True)
         before = g.silhouette_term(moved)
-        assert float(before) > 0
+        assert float(before.detach()) > 0
         (grad,) = torch.autograd.grad(before.sum(), moved)
         assert float(grad[:, 0].sum()) > 0  # the way back is -x
         after = g.silhouette_term((moved - 0.1 * grad / grad.abs().max()).detach())
-        assert float(after) < float(before)
+        assert float(after) < float(before.detach())
         assert float(g.loss(moved.detach())) > float(DISPGuidance(partial, pm, mask, 0, norm).loss(moved.detach()))
         with pytest.raises(ValueError, match="needs the views"):
             DISPGuidance(partial, pm, mask, 0, norm, silhouette_weight=1.0)
