@@ -2,7 +2,7 @@
 
 Functional energies (:mod:`dmap.physics.energies`), the rest state they measure against
 (:class:`RestState`), the SNUG material (:class:`Material`), the combined :class:`PhysicsLoss` module
-and the :func:`drape_quality` report.
+and the :func:`drape_quality` and :func:`mesh_quality` reports.
 """
 
 from dmap.physics.energies import (
@@ -20,7 +20,7 @@ from dmap.physics.energies import (
 )
 from dmap.physics.loss import PhysicsLoss, PhysicsWeights
 from dmap.physics.material import GRAVITY, Material
-from dmap.physics.quality import drape_quality
+from dmap.physics.quality import drape_quality, mesh_quality
 from dmap.physics.rest import RestState
 
 __all__ = [
@@ -38,6 +38,7 @@ __all__ = [
     "gravity_energy",
     "green_strain",
     "inertia_energy",
+    "mesh_quality",
     "nearest_body_points",
     "strain_energy",
     "vertex_normals",

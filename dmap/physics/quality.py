@@ -1,4 +1,4 @@
-"""Physical plausibility of a draped garment: body penetration and fabric stretch."""
+"""Physical plausibility of a draped garment (penetration, stretch) and of its mesh (topology, slivers)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import trimesh
 
 from dmap.physics.rest import RestState
 
-__all__ = ["drape_quality"]
+__all__ = ["drape_quality", "mesh_quality"]
 
 
 def _np(array, dtype=None) -> np.ndarray:
@@ -16,6 +16,21 @@ def _np(array, dtype=None) -> np.ndarray:
         array = array.detach().cpu().numpy()
     out = np.asarray(array)
     return out if dtype is None else out.astype(dtype, copy=False)
+
+
+def _mesh_arrays(vname: str, vertices, fname: str, faces) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, 3)`` float64 vertices and ``(F, 3)`` int64 faces, checked; ValueError names the bad one."""
+    v = _np(vertices, np.float64)
+    f = _np(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        raise ValueError(f"{vname} must have shape (V, 3) with V > 0, got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+        raise ValueError(f"{fname} must have shape (F, 3) with F > 0, got {f.shape}")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"{fname} indexes outside [0, {len(v)})")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{vname} contain NaN or inf")
+    return v, f.astype(np.int64)
 
 
 def drape_quality(
@@ -45,21 +60,8 @@ def drape_quality(
         ``|e| / |e_rest| - 1`` (negative = compressed); ``stretch_abs_mean``: mean of its magnitude;
         ``body_watertight``: 1.0 if the ray-parity test was used, else 0.0.
     """
-    gv = _np(garment_vertices, np.float64)
-    gf = _np(garment_faces)
-    bv = _np(body_vertices, np.float64)
-    bf = _np(body_faces)
-    if gv.ndim != 2 or gv.shape[1] != 3 or gv.shape[0] == 0:
-        raise ValueError(f"garment_vertices must have shape (V, 3) with V > 0, got {gv.shape}")
-    if bv.ndim != 2 or bv.shape[1] != 3 or bv.shape[0] == 0:
-        raise ValueError(f"body_vertices must have shape (B, 3) with B > 0, got {bv.shape}")
-    for name, faces, n in (("garment_faces", gf, gv.shape[0]), ("body_faces", bf, bv.shape[0])):
-        if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0:
-            raise ValueError(f"{name} must have shape (F, 3) with F > 0, got {faces.shape}")
-        if faces.min() < 0 or faces.max() >= n:
-            raise ValueError(f"{name} indexes outside [0, {n})")
-    if not (np.all(np.isfinite(gv)) and np.all(np.isfinite(bv))):
-        raise ValueError("garment_vertices or body_vertices contain NaN or inf")
+    gv, gf = _mesh_arrays("garment_vertices", garment_vertices, "garment_faces", garment_faces)
+    bv, bf = _mesh_arrays("body_vertices", body_vertices, "body_faces", body_faces)
 
     body = trimesh.Trimesh(bv, bf, process=False)
     watertight = bool(body.is_watertight)
@@ -97,3 +99,77 @@ def drape_quality(
         stretch_abs_mean=float(np.abs(strain).mean()),
     )
     return out
+
+
+def mesh_quality(vertices, faces, sliver_angle_deg: float = 5.0) -> dict[str, float]:
+    """Topology and triangle shape of a garment mesh: is it fit for a cloth simulator?
+
+    Cloth solvers and the physics losses (strain per face, bending per interior edge) want one
+    edge-manifold, consistently wound surface without degenerate or needle triangles: a face with a
+    tiny angle has a near-singular rest shape, so its strain gradient is huge. Faces are welded
+    (indices into ``vertices``, e.g. ``vertex_of_panel[faces]`` of a ``GarmentMeshData``).
+
+    Args:
+        vertices: ``(V, 3)`` positions (numpy or torch).
+        faces: ``(F, 3)`` vertex indices.
+        sliver_angle_deg: a face whose smallest angle is below this counts as a sliver.
+
+    Returns:
+        ``faces``, ``vertices``; ``components``: face groups connected through shared edges;
+        ``largest_component_fraction``: share of faces in the largest; ``nonmanifold_edges``: edges
+        of more than two faces; ``boundary_edges``: edges of one face; ``nonmanifold_vertices``:
+        vertices on more than two boundary edges (two fans meeting at a point); ``misoriented_edges``:
+        interior edges that both faces traverse in the same direction (inconsistent winding);
+        ``degenerate_faces``: zero area (below 1e-12 of the squared median edge length);
+        ``sliver_faces``; ``min_angle_deg`` and ``min_angle_p1_deg``: smallest face angle, over
+        all faces and at the 1st percentile; ``unreferenced_vertices``.
+
+    Raises:
+        ValueError: malformed arrays or non-finite vertices.
+    """
+    v, f = _mesh_arrays("vertices", vertices, "faces", faces)
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    face_of = np.tile(np.arange(len(f)), 3)
+    undirected = np.sort(directed, axis=1)
+    key, inverse, count = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    # Winding: an interior edge is traversed once in each direction by its two faces.
+    forward = directed[:, 0] < directed[:, 1]
+    n_forward = np.bincount(inverse, weights=forward, minlength=len(key))
+    misoriented = int(np.sum((count == 2) & (n_forward != 1)))
+    # Components: union of faces over edges shared by exactly two faces.
+    shared = np.flatnonzero(count == 2)
+    order = np.argsort(inverse, kind="stable")
+    starts = np.searchsorted(inverse[order], shared)
+    pairs = np.stack([face_of[order[starts]], face_of[order[starts + 1]]], axis=1)
+    labels = trimesh.graph.connected_component_labels(pairs, node_count=len(f)) if len(pairs) else np.arange(len(f))
+    sizes = np.bincount(labels)
+    boundary = key[count == 1]
+    boundary_degree = np.bincount(boundary.reshape(-1), minlength=len(v))
+    edge_vectors = v[f[:, [1, 2, 0]]] - v[f]
+    lengths = np.linalg.norm(edge_vectors, axis=2)
+    area = 0.5 * np.linalg.norm(np.cross(edge_vectors[:, 0], -edge_vectors[:, 2]), axis=1)
+    scale = float(np.median(lengths)) ** 2 or 1.0
+    degenerate = area <= 1e-12 * scale
+    # Angle at each corner from the two edges leaving it (law of cosines is unstable for slivers).
+    angles = np.empty((len(f), 3))
+    for k in range(3):
+        a, b = edge_vectors[:, k], -edge_vectors[:, (k + 2) % 3]
+        angles[:, k] = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
+    min_angle = np.degrees(angles.min(axis=1))
+    min_angle[degenerate] = 0.0
+    return {
+        "faces": float(len(f)),
+        "vertices": float(len(v)),
+        "components": float(len(sizes)),
+        "largest_component_fraction": float(sizes.max() / len(f)),
+        "nonmanifold_edges": float(np.sum(count > 2)),
+        "boundary_edges": float(len(boundary)),
+        "nonmanifold_vertices": float(np.sum(boundary_degree > 2)),
+        "misoriented_edges": float(misoriented),
+        "degenerate_faces": float(degenerate.sum()),
+        "sliver_faces": float(np.sum(min_angle < sliver_angle_deg)),
+        "min_angle_deg": float(min_angle.min()),
+        "min_angle_p1_deg": float(np.percentile(min_angle, 1)),
+        "unreferenced_vertices": float(len(v) - len(np.unique(f))),
+    }
