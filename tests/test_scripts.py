@@ -75,6 +75,24 @@ def test_disp_error_budget(bundle, tmp_path):
     assert set(errors) == {"50", "200", "500", "800"} and all(_finite(v) and v >= 0 for v in errors.values())
 
 
+def test_mesh_quality_study(bundle, tmp_path):
+    script = _load("examples/mesh_quality.py")
+    out = tmp_path / "quality.json"
+    summary = script.main(["--data", str(FIXTURE), "--split", "all", "--per-category", "1",
+                           "--categories", "skirt", "shirt", "--json", str(out), "--",
+                           "garment_prior=disp", f"garment_prior.weights={bundle}", "garment_prior.iterations=8",
+                           "garment_prior.grid_resolution=24", "garment_prior.steps=2", "garment_prior.threads=1",
+                           f"pipeline.uv_resolution={R}"])
+    assert json.loads(out.read_text())["split"] == "all"
+    assert set(summary["per_category"]) == {"skirt", "shirt"}
+    for row in summary["samples"]:
+        truth, rec = row["truth"], row["reconstruction"]
+        # The synthetic garments are clean meshes: one piece, manifold, consistently wound.
+        assert truth["components"] == 1 and truth["nonmanifold_edges"] == 0 and truth["misoriented_edges"] == 0
+        assert truth["sliver_faces"] == 0 and truth["min_angle_deg"] > 5
+        assert rec["faces"] > 0 and rec["components"] >= 1 and 0 <= rec["min_angle_deg"] <= 60
+
+
 def test_uv_cell_rule_study(tmp_path):
     """The linear cell rule reads the fixture garments' true maps more closely than the mean."""
     script = _load("examples/uv_cell_rule.py")
