@@ -161,6 +161,10 @@ class BundleSettings:
             (``builtin://weights/<name>``); ``out_dir`` overrides it.
         isp_run: ISP run folder (``None``: no ISP in the bundle).
         prior_run: prior run folder (``None``: no prior in the bundle).
+        isp_bundle: an existing bundle whose ISP goes into the new one (instead of ``isp_run``):
+            its files, configs, metrics and data record are copied after its checksums are verified.
+        prior_bundle: likewise for the prior (instead of ``prior_run``), e.g. to pair a retrained
+            ISP with a shipped prior.
         prior_weights: ``ema`` (default, what to sample with) or ``raw``.
         prior_dtype: ``float32`` or ``float16`` (default): the precision the prior's weights are
             stored in; they are cast back to float32 on loading. Halves the shipped file.
@@ -169,6 +173,8 @@ class BundleSettings:
     name: str = "disp-local"
     isp_run: Optional[str] = None
     prior_run: Optional[str] = None
+    isp_bundle: Optional[str] = None
+    prior_bundle: Optional[str] = None
     prior_weights: str = "ema"
     prior_dtype: str = "float16"
 
@@ -245,8 +251,13 @@ def validate(s: TrainSettings) -> None:
     _check(s.threads >= 0, f"threads must be >= 0, got {s.threads}")
     if s.task == Task.bundle:
         b = s.bundle
-        _check(b.isp_run is not None or b.prior_run is not None,
-               "task=bundle needs bundle.isp_run=<ISP run folder> and/or bundle.prior_run=<prior run folder>")
+        _check(any(x is not None for x in (b.isp_run, b.prior_run, b.isp_bundle, b.prior_bundle)),
+               "task=bundle needs bundle.isp_run=<ISP run folder> and/or bundle.prior_run=<prior run folder> "
+               "(or bundle.isp_bundle / bundle.prior_bundle=<bundle folder>)")
+        _check(b.isp_run is None or b.isp_bundle is None,
+               "give bundle.isp_run or bundle.isp_bundle, not both")
+        _check(b.prior_run is None or b.prior_bundle is None,
+               "give bundle.prior_run or bundle.prior_bundle, not both")
         _check(bool(b.name) and "/" not in b.name and "\\" not in b.name and not b.name.startswith("."),
                f"bundle.name {b.name!r} must be a plain folder name, e.g. disp-v3")
         _check(b.prior_weights in ("ema", "raw"), f"bundle.prior_weights must be ema or raw, got {b.prior_weights!r}")
@@ -805,6 +816,11 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
                              "categories": meta.get("categories"), "layout": meta.get("layout"),
                              "data_sha256": (info.get("data") or {}).get("sha256")}
         data["prior"] = info.get("data")
+    for part, source in (("isp", b.isp_bundle), ("prior", b.prior_bundle)):
+        if source is not None:
+            data[part] = _part_from_bundle(source, part, files, manifest)
+    data = {part: data[part] for part in ("isp", "prior") if part in data}
+    manifest["contains"] = [part for part in ("isp", "prior") if part in manifest["contains"]]
     records = [d for d in data.values() if d]
     manifest["data"] = dict(records[0]) if records else {}
     if len(records) == 2 and records[0]["sha256"] != records[1]["sha256"]:
@@ -818,6 +834,30 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
     _log(f"dmap-train: wrote bundle {out} ({', '.join(manifest['contains'])}; "
          f"{len(bundle.manifest['files'])} files)")
     return out
+
+
+def _part_from_bundle(location: str, part: str, files: dict, manifest: dict) -> Any:
+    """Adds the ``isp`` or ``prior`` of a verified existing bundle to ``files`` and ``manifest``;
+    returns that part's data record."""
+    from dmap.weights import open_bundle
+
+    src = open_bundle(location)
+    m = src.manifest
+    if part not in m.get("contains", []):
+        raise InputError(f"bundle {src.root} holds no {part} (it contains {', '.join(m.get('contains', [])) or 'nothing'}); "
+                         f"give a bundle with one or bundle.{part}_run=<run folder>")
+    names = [n for n in m["files"] if (n.startswith("prior/") if part == "prior" else n.startswith("isp."))]
+    for name in names:
+        files[name] = src.path(name)
+    manifest["contains"].append(part)
+    for key in ("configs", "metrics"):
+        if part in m.get(key, {}):
+            manifest[key][part] = m[key][part]
+    manifest[part] = dict(m.get(part) or {}, from_bundle={"name": m.get("name"), "path": _portable(src.root),
+                                                           "files": {n: m["files"][n] for n in names}})
+    record = dict(m.get("data") or {})
+    own = record.pop("prior", None)  # a bundle keeps the prior's data record here when it differs
+    return own if part == "prior" and own else record
 
 
 def _portable(path: Path) -> str:

@@ -202,6 +202,34 @@ def test_bundle_with_isp_only(runs, tmp_path, capsys):
     assert m["contains"] == ["isp"] and "prior" not in m and set(m["files"]) == {"isp.safetensors", "isp.json"}
 
 
+def test_bundle_takes_a_part_from_another_bundle(runs, tmp_path, capsys):
+    """A retrained ISP paired with the prior of an existing bundle: files, hashes and records carried."""
+    from dmap.weights import open_bundle
+
+    full = tmp_path / "full"
+    assert train(["task=bundle", f"bundle.isp_run={runs[0]}", f"bundle.prior_run={runs[1]}", f"out_dir={full}"],
+                 capsys)[0] == 0
+    out = tmp_path / "paired"
+    code, err = train(["task=bundle", f"bundle.isp_run={runs[0]}", f"bundle.prior_bundle={full}",
+                       "bundle.name=disp-paired", f"out_dir={out}"], capsys)
+    assert code == 0, err
+    src, m = open_bundle(full).manifest, open_bundle(out).manifest
+    assert m["contains"] == ["isp", "prior"] and m["files"] == src["files"]
+    assert m["configs"]["prior"] == src["configs"]["prior"] and m["metrics"]["prior"] == src["metrics"]["prior"]
+    assert m["prior"]["from_bundle"]["name"] == src["name"]
+    assert m["prior"]["uv_resolution"] == src["prior"]["uv_resolution"]
+    assert m["data"]["sha256"] == src["data"]["sha256"]
+    # the other way round, and a bundle without the part asked for
+    isp_only = tmp_path / "isp-only"
+    assert train(["task=bundle", f"bundle.isp_run={runs[0]}", f"out_dir={isp_only}"], capsys)[0] == 0
+    code, err = train(["task=bundle", f"bundle.isp_bundle={full}", f"bundle.prior_bundle={isp_only}",
+                       f"out_dir={tmp_path / 'bad'}"], capsys)
+    assert code != 0 and "holds no prior" in err and not (tmp_path / "bad").exists()
+    code, err = train(["task=bundle", f"bundle.isp_bundle={full}", f"out_dir={tmp_path / 'isp-copy'}"], capsys)
+    assert code == 0, err
+    assert open_bundle(tmp_path / "isp-copy").manifest["contains"] == ["isp"]
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["task=paint"], "unknown task"),
     (["task=isp", f"data.root={FIXTURE}", "steps=abc"], "wrong type for steps"),
@@ -210,6 +238,8 @@ def test_bundle_with_isp_only(runs, tmp_path, capsys):
     ([], "missing required value task"),
     (["task=prior", f"data.root={FIXTURE}", "data.uv_resolution=20"], "divisible by 8"),
     (["task=bundle"], "bundle.isp_run"),
+    (["task=bundle", "bundle.isp_run=a", "bundle.isp_bundle=b"], "not both"),
+    (["task=bundle", "bundle.prior_run=a", "bundle.prior_bundle=b"], "not both"),
     (["task=prior", f"data.root={FIXTURE}", "prior.frame=camera"], "prior.frame must be world or body"),
     (["task=prior", f"data.root={FIXTURE}", "prior.target=offsets"], "prior.target must be one of position, residual"),
     (["task=prior", f"data.root={FIXTURE}", "prior.target=residual", "prior.frame=world"], "needs prior.frame=body"),
