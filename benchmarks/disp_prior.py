@@ -2,7 +2,7 @@
 
 Run::
 
-    python benchmarks/disp_prior.py --data data/synth --weights plugins/assets/weights/disp-v3 \\
+    python benchmarks/disp_prior.py --data data/synth --weights plugins/assets/weights/disp-v4 \\
         [--per-category 2] [--threads 2] [--split test] [--full] [--out table.md] [--json rows.json]
 
 For held-out samples (``--split``, default ``test``) with ground-truth estimators (oracles) and
@@ -82,9 +82,11 @@ def _median(values):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from dmap_plugins.assets import DEFAULT_WEIGHTS
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default=str(REPO / "data" / "synth"), help="dataset folder (dmap-synth)")
-    p.add_argument("--weights", default=str(REPO / "plugins" / "assets" / "weights" / "disp-v3"),
+    p.add_argument("--weights", default=DEFAULT_WEIGHTS,
                    help="DISP weight bundle (folder or builtin://weights/<name>)")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--per-category", type=int, default=2)

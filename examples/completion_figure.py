@@ -2,7 +2,7 @@
 
 Run::
 
-    python examples/completion_figure.py --data data/synth --weights plugins/assets/weights/disp-v3 \\
+    python examples/completion_figure.py --data data/synth --weights plugins/assets/weights/disp-v4 \\
         --out docs/images/completion.png [--per-category 1] [--split test]
 
 For each chosen sample the estimator stages are ground-truth oracles and the partial UV map U~,
@@ -148,9 +148,11 @@ def _font(size: int):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from dmap_plugins.assets import DEFAULT_WEIGHTS
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default=str(REPO / "data" / "synth"), help="dataset folder (dmap-synth)")
-    p.add_argument("--weights", default=str(REPO / "plugins" / "assets" / "weights" / "disp-v3"),
+    p.add_argument("--weights", default=DEFAULT_WEIGHTS,
                    help="DISP weight bundle (folder or builtin://weights/<name>)")
     p.add_argument("--out", default=str(REPO / "docs" / "images" / "completion.png"))
     p.add_argument("--per-category", type=int, default=1)

@@ -2,7 +2,7 @@
 
 Run::
 
-    python examples/disp_error_budget.py --weights plugins/assets/weights/disp-v3 \\
+    python examples/disp_error_budget.py --weights plugins/assets/weights/disp-v4 \\
         [--data data/synth] [--split val] [--per-category 1] [--front-only] [--json out.json]
 
 For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in the pipeline):
@@ -41,8 +41,10 @@ TIMESTEPS = (50, 200, 500, 800)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from dmap_plugins.assets import DEFAULT_WEIGHTS
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--weights", default=str(REPO / "plugins" / "assets" / "weights" / "disp-v3"))
+    p.add_argument("--weights", default=DEFAULT_WEIGHTS)
     p.add_argument("--data", default=str(REPO / "data" / "synth"))
     p.add_argument("--split", default="val", choices=["train", "val", "test", "all"])
     p.add_argument("--per-category", type=int, default=1)
