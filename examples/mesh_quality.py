@@ -40,12 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def welded_quality(mesh) -> dict[str, float]:
-    import numpy as np
-
     from dmap.physics import mesh_quality
 
-    faces = np.asarray(mesh.vertex_of_panel)[np.asarray(mesh.faces)]
-    return mesh_quality(mesh.vertices, faces)
+    return mesh_quality(mesh.vertices, mesh.mesh_faces)
 
 
 def summarise(rows: Sequence[dict]) -> dict:
@@ -82,12 +79,9 @@ def markdown(summary: dict) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from omegaconf import OmegaConf
-
     from dmap.cli.common import register_resolvers
-    from dmap.cli.config import component_config, compose, require_values, store_configs
+    from dmap.cli.config import compose, pipeline_from_config, require_values, store_configs
     from dmap.evaluate import choose_samples
-    from dmap.pipeline import Pipeline, PipelineSettings
     from dmap.registry import STAGES
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -97,9 +91,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     registry = store_configs()
     cfg = compose("reconstruct", overrides, registry)
     require_values(cfg, list(STAGES))
-    configs = {s: component_config(cfg[s], registry, s) for s in STAGES}
-    pipeline = Pipeline.from_configs(configs, PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True)),
-                                     registry)
+    pipeline = pipeline_from_config(cfg, registry)
     rows = []
     for sample in choose_samples(args.data, args.split, args.per_category, args.categories):
         result = pipeline.run(sample.to_input())

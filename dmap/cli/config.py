@@ -170,3 +170,15 @@ def component_config(cfg_node: Any, registry: ComponentRegistry, stage: str) -> 
     if unknown:
         raise ConfigError(f"{stage} {name!r} has no setting {sorted(unknown)[0]!r}; settings: {', '.join(sorted(known))}")
     return component.config_class(**data)
+
+
+def pipeline_from_config(cfg: Any, registry: ComponentRegistry) -> Any:
+    """The ``Pipeline`` of a composed ``reconstruct`` config: each stage's component from its node,
+    the ``pipeline`` node as ``PipelineSettings``."""
+    from omegaconf import OmegaConf
+
+    from dmap.pipeline import Pipeline, PipelineSettings
+
+    configs = {stage: component_config(cfg[stage], registry, stage) for stage in STAGES}
+    settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True))
+    return Pipeline.from_configs(configs, settings, registry)

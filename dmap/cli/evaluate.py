@@ -38,9 +38,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     def work() -> None:
         from omegaconf import OmegaConf
 
-        from dmap.cli.config import component_config, compose, require_values, store_configs
+        from dmap.cli.config import compose, pipeline_from_config, require_values, store_configs
         from dmap.evaluate import choose_samples, evaluate_pipeline, markdown_table, summarise, write_results
-        from dmap.pipeline import Pipeline, PipelineSettings
         from dmap.registry import STAGES
 
         register_resolvers()
@@ -48,9 +47,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         cfg = compose("reconstruct", overrides, registry)
         require_values(cfg, list(STAGES))
         samples = choose_samples(args.data, args.split, args.per_category, args.categories)
-        configs = {s: component_config(cfg[s], registry, s) for s in STAGES}
-        settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True))
-        pipeline = Pipeline.from_configs(configs, settings, registry)
+        pipeline = pipeline_from_config(cfg, registry)
         results = evaluate_pipeline(pipeline, samples, log=lambda s: print(s, file=sys.stderr))
         title = args.title or (" ".join(overrides) or "defaults")
         chosen_cfg = {s: cfg[s].name for s in STAGES}

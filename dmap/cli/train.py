@@ -784,6 +784,8 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
                            "num_garments": model.config.num_garments,
                            "data_sha256": (info.get("data") or {}).get("sha256")}
         data["isp"] = info.get("data")
+    elif b.isp_bundle is not None:
+        data["isp"] = _part_from_bundle(b.isp_bundle, "isp", files, manifest)
     if b.prior_run is not None:
         from dmap.diffusion.unet import load_denoiser
         from dmap.train.diffusion import EMA_FILE
@@ -816,11 +818,8 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
                              "categories": meta.get("categories"), "layout": meta.get("layout"),
                              "data_sha256": (info.get("data") or {}).get("sha256")}
         data["prior"] = info.get("data")
-    for part, source in (("isp", b.isp_bundle), ("prior", b.prior_bundle)):
-        if source is not None:
-            data[part] = _part_from_bundle(source, part, files, manifest)
-    data = {part: data[part] for part in ("isp", "prior") if part in data}
-    manifest["contains"] = [part for part in ("isp", "prior") if part in manifest["contains"]]
+    elif b.prior_bundle is not None:
+        data["prior"] = _part_from_bundle(b.prior_bundle, "prior", files, manifest)
     records = [d for d in data.values() if d]
     manifest["data"] = dict(records[0]) if records else {}
     if len(records) == 2 and records[0]["sha256"] != records[1]["sha256"]:

@@ -129,7 +129,6 @@ def mesh_quality(vertices, faces, sliver_angle_deg: float = 5.0) -> dict[str, fl
     """
     v, f = _mesh_arrays("vertices", vertices, "faces", faces)
     directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    face_of = np.tile(np.arange(len(f)), 3)
     undirected = np.sort(directed, axis=1)
     key, inverse, count = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
@@ -137,13 +136,9 @@ def mesh_quality(vertices, faces, sliver_angle_deg: float = 5.0) -> dict[str, fl
     forward = directed[:, 0] < directed[:, 1]
     n_forward = np.bincount(inverse, weights=forward, minlength=len(key))
     misoriented = int(np.sum((count == 2) & (n_forward != 1)))
-    # Components: union of faces over edges shared by exactly two faces.
-    shared = np.flatnonzero(count == 2)
-    order = np.argsort(inverse, kind="stable")
-    starts = np.searchsorted(inverse[order], shared)
-    pairs = np.stack([face_of[order[starts]], face_of[order[starts + 1]]], axis=1)
-    labels = trimesh.graph.connected_component_labels(pairs, node_count=len(f)) if len(pairs) else np.arange(len(f))
-    sizes = np.bincount(labels)
+    # Components: faces joined through edges shared by exactly two faces.
+    adjacency = trimesh.graph.face_adjacency(faces=f)
+    sizes = np.bincount(trimesh.graph.connected_component_labels(adjacency, node_count=len(f)))
     boundary = key[count == 1]
     boundary_degree = np.bincount(boundary.reshape(-1), minlength=len(v))
     edge_vectors = v[f[:, [1, 2, 0]]] - v[f]
