@@ -18,6 +18,15 @@ from dmap.types import GarmentMeshData, PosedGarment
 
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 
+PINNED_EXAMPLE_METRICS = {
+    # the main command's result on the shipped example with the shipped weights (disp-v4),
+    # measured on the 2-core CPU machine with torch 2.13.0
+    "chamfer_cm": 0.7984615064098619,
+    "chamfer_points_cm": 1.0217102024099023,
+    "iou": 0.9566182749786507,
+    "normal_consistency": 0.8502254726391401,
+}
+
 
 def test_main_job_reconstructs_the_shipped_example(tmp_path, cli_env):
     out = tmp_path / "example"
@@ -28,10 +37,10 @@ def test_main_job_reconstructs_the_shipped_example(tmp_path, cli_env):
     assert names == ["body.ply", "config.yaml", "garment.obj", "garment_rest.obj", "maps.npz", "summary.json"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["category"] == "skirt"
-    # the estimators are oracles, the garment comes from the shipped DISP prior: measured CD 1.44 cm,
-    # IoU 0.874 on this example (docs/results.md has the test split); a diverging prior fails here
+    # the estimators are oracles, the garment comes from the shipped DISP prior (docs/results.md has
+    # the test split). The metrics are pinned: a refactoring that changes a result fails here.
     assert "name: disp" in (out / "config.yaml").read_text()
-    assert summary["metrics"]["chamfer_cm"] < 3.0 and summary["metrics"]["iou"] > 0.75, summary["metrics"]
+    assert summary["metrics"] == pytest.approx(PINNED_EXAMPLE_METRICS, abs=1e-5), summary["metrics"]
     obj = (out / "garment.obj").read_text().splitlines()
     assert sum(line.startswith("v ") for line in obj) == summary["num_vertices"]
     assert any(line.startswith("vt ") for line in obj) and any(line.startswith("f ") for line in obj)
