@@ -9,10 +9,10 @@ def init_warp() -> Any:
     """Import and initialise warp once; returns the module.
 
     The kernel cache goes to ``WARP_CACHE_PATH`` (default: dmap's cache folder, see
-    ``dmap.synth.cache_dirs``) so kernels compile once per machine; compile and module-load
+    ``dmap.body.cache_dirs``) so kernels compile once per machine; compile and module-load
     banners are silenced.
     """
-    from dmap.synth.body import cache_dirs
+    from dmap.body import cache_dirs
 
     cache_dirs()
     import warp as wp

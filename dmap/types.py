@@ -138,7 +138,7 @@ class BodyEstimate:
             rebuild ``vertices`` with the model.
         vertices: ``(Vb, 3)`` float, posed body in world coordinates, metres.
         faces: ``(Fb, 3)`` int.
-        part_ids: ``(Vb,)`` int, body part per vertex, 1..15 (``dmap.synth.body.PART_NAMES``).
+        part_ids: ``(Vb,)`` int, body part per vertex, 1..15 (``dmap.body.PART_NAMES``).
         part_seg_front: S_F, ``(H, W)`` int, part id of the body seen alone from the front, 0 = none.
         part_seg_back: S_B, ``(H, W)`` int, same for the (mirrored) back view.
         depth_front: D_F^b, ``(H, W)`` float, metres along the view axis, 0 where no body.

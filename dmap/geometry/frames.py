@@ -130,7 +130,7 @@ def fit_yaw_frame(local_points: Any, world_points: Any) -> YawFrame:
 def body_frame(body: Any) -> YawFrame:
     """The body frame of a body estimate: local = as the body model builds it from ``body.params``.
 
-    The body model (anny, ``dmap.synth.body.BodyModel``) rebuilds the body from the estimate's
+    The body model (anny, ``dmap.body.BodyModel``) rebuilds the body from the estimate's
     ``shape`` and ``pose`` parameters; the frame is the yaw + translation that takes those vertices
     onto the estimate's world ``vertices`` (:func:`fit_yaw_frame`).
 
@@ -151,7 +151,7 @@ def body_frame(body: Any) -> YawFrame:
     if "shape" not in params or "pose" not in params:
         raise InputError(f"the body frame needs an anny body estimate with 'shape' and 'pose' parameters, "
                          f"got {sorted(params)}; use a prior trained in the world frame")
-    from dmap.synth.body import BodyModel
+    from dmap.body import BodyModel
 
     resolution = str(np.asarray(params.get("resolution", "full")))
     rebuilt = BodyModel(resolution).from_params({"resolution": resolution,

@@ -15,7 +15,7 @@ model's skinning function". Three pieces, all NumPy/SciPy:
 * :func:`skin` is LBS: ``v' = (sum_j w_j T_j) v``. With ``source_transforms`` it first *unposes*
   ``v`` with the blended source transforms (``v' = M_target M_source^-1 v``), which is exact for the
   body's own vertices when the garment's rest pose is not the skinning rig's bind pose.
-* :func:`body_skinning` reads, for one body shape and pose of :class:`dmap.synth.body.BodyModel`,
+* :func:`body_skinning` reads, for one body shape and pose of :class:`dmap.body.BodyModel`,
   the A-pose rest body, its skinning weights and the bone transforms of the A-pose and of the pose,
   expressed in the dmap world frame. anny's bind pose (its ``rest_vertices``, arms out) is not the
   A-pose its identity pose parameters give (the pose the garments are settled on), so the garment is
@@ -196,7 +196,7 @@ def skin(vertices_rest: Any, weights: Any, bone_transforms: Any, source_transfor
 
 def world_transform(floor_offset: float) -> np.ndarray:
     """``(4, 4)`` homogeneous map anny -> world: rotation ``A2W`` then the floor shift."""
-    from dmap.synth.body import A2W
+    from dmap.body import A2W
 
     H = np.eye(4)
     H[:3, :3] = A2W
@@ -214,7 +214,7 @@ class BodySkinning:
         weights: ``(Vb, J)`` dense skinning weights.
         rest_transforms: ``(J, 4, 4)`` bone transforms bind pose -> A-pose.
         posed_transforms: ``(J, 4, 4)`` bone transforms bind pose -> pose.
-        part_ids: ``(Vb,)`` body part per vertex (``dmap.synth.body.PART_NAMES``, 1-based).
+        part_ids: ``(Vb,)`` body part per vertex (``dmap.body.PART_NAMES``, 1-based).
         bone_labels: the J anny bone labels.
     """
 
@@ -239,11 +239,11 @@ def body_skinning(model: Any, shape: Any, pose: Any = None) -> BodySkinning:
     """Rest body, skinning weights and world bone transforms of ``model`` for ``(shape, pose)``.
 
     Args:
-        model: a :class:`dmap.synth.body.BodyModel`.
-        shape: a :class:`dmap.synth.body.BodyShape` or its ``(6,)`` array.
+        model: a :class:`dmap.body.BodyModel`.
+        shape: a :class:`dmap.body.BodyShape` or its ``(6,)`` array.
         pose: ``(len(POSE_BONES), 3)`` rotation vectors (world axes); ``None`` is the A-pose.
     """
-    from dmap.synth.body import POSE_BONES, BodyShape, rest_pose
+    from dmap.body import POSE_BONES, BodyShape, rest_pose
 
     if not isinstance(shape, BodyShape):
         shape = BodyShape.from_array(shape)
@@ -301,7 +301,7 @@ def skin_rest_garment_local(rest_mesh: Any, params: dict, k: int = 8, smoothing:
 
     Args:
         rest_mesh: ``dmap.types.GarmentMeshData`` settled on the A-pose body of the same shape.
-        params: the body's anny parameters (``dmap.synth.body.Body.params``).
+        params: the body's anny parameters (``dmap.body.Body.params``).
         k, smoothing: see :func:`garment_skinning_weights`.
 
     Returns:
@@ -311,7 +311,7 @@ def skin_rest_garment_local(rest_mesh: Any, params: dict, k: int = 8, smoothing:
     Raises:
         InputError: no anny ``shape`` and ``pose`` in ``params``.
     """
-    from dmap.synth.body import PART_NAMES, BodyModel
+    from dmap.body import BodyModel, part_mask
 
     params = params or {}
     if "shape" not in params or "pose" not in params:
@@ -321,7 +321,7 @@ def skin_rest_garment_local(rest_mesh: Any, params: dict, k: int = 8, smoothing:
     skinning = body_skinning(BodyModel(resolution), np.asarray(params["shape"], np.float64),
                              np.asarray(params["pose"], np.float32))
     excluded = SKINNING_NEVER + (SKINNING_ARMS if rest_mesh.category in LOWER_BODY_CATEGORIES else ())
-    body_mask = ~np.isin(skinning.part_ids, [PART_NAMES.index(p) + 1 for p in excluded])
+    body_mask = ~part_mask(skinning.part_ids, excluded)
     welded_faces = np.asarray(rest_mesh.vertex_of_panel)[np.asarray(rest_mesh.faces)]
     return skin_garment(np.asarray(rest_mesh.vertices, np.float32), welded_faces, skinning, k=k,
                         smoothing=smoothing, body_mask=body_mask)

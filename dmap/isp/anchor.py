@@ -30,7 +30,7 @@ def rest_anchor_point(params: Mapping[str, Any], category: str) -> np.ndarray:
 
     Args:
         params: body parameters with ``shape`` (and optional ``resolution``), as in
-            ``dmap.synth.body.Body.params`` or a body estimate's ``params``; the pose is ignored.
+            ``dmap.body.Body.params`` or a body estimate's ``params``; the pose is ignored.
         category: garment category (a key of :data:`ANCHOR_JOINTS`).
 
     Returns:
@@ -44,7 +44,7 @@ def rest_anchor_point(params: Mapping[str, Any], category: str) -> np.ndarray:
     if params is None or "shape" not in params:
         raise InputError("this ISP places rest garments relative to the body (rest_anchor=joint): it needs "
                          f"anny body parameters with 'shape', got {sorted(params or {})}")
-    from dmap.synth.body import BodyModel, BodyShape
+    from dmap.body import BodyModel, BodyShape
 
     resolution = str(np.asarray(params.get("resolution", "full")))
     body = BodyModel(resolution).forward(BodyShape.from_array(np.asarray(params["shape"], np.float64)))

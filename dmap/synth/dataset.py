@@ -81,7 +81,7 @@ class SyntheticSample:
         seed: the seed it was generated from.
         pattern_json: the sewing pattern (``dmap.synth.patterns.Pattern.to_json``).
         edge_length: target edge length (m) the pattern was triangulated with.
-        body_params: ``{"resolution", "shape", "pose"}`` (``dmap.synth.body.Body.params``).
+        body_params: ``{"resolution", "shape", "pose"}`` (``dmap.body.Body.params``).
         posed_vertices: ``(V, 3)`` float32 draped garment at the sample's frame (world, before
             the view rotation).
         rest_vertices: ``(V, 3)`` float32 garment settled on the rest (A-pose) body.
@@ -141,10 +141,10 @@ class SyntheticSample:
 
     @cached_property
     def body(self) -> Any:
-        """The posed body (world frame, before the view rotation): ``dmap.synth.body.Body``-like."""
+        """The posed body (world frame, before the view rotation): ``dmap.body.Body``-like."""
         if self.embedded_body is not None:
             return _EmbeddedBody(**self.embedded_body)
-        from dmap.synth.body import BodyModel
+        from dmap.body import BodyModel
 
         return BodyModel(self.body_params["resolution"]).from_params(self.body_params)
 

@@ -103,7 +103,8 @@ def generate_sample(category: str, index: int, config: SynthConfig,
         RuntimeError: no attempt produced a drape within ``config.max_penetration`` (a draw whose
             drape raised or diverged counts as a failed attempt and is redrawn).
     """
-    from dmap.synth.body import BodyModel, sample_shape
+    from dmap.body import BodyModel
+    from dmap.synth.body import measurements, sample_shape
     from dmap.synth.dataset import RenderSettings, SyntheticSample
     from dmap.synth.drape import DrapeSettings, drape
     from dmap.synth.motion import sample_motion
@@ -117,7 +118,7 @@ def generate_sample(category: str, index: int, config: SynthConfig,
         rng = np.random.default_rng([config.seed, cat_id, index, attempt])
         model = BodyModel(config.body_resolution)
         shape = sample_shape(rng)
-        params = sample_params(category, rng, model.measurements(shape))
+        params = sample_params(category, rng, measurements(model.forward(shape)))
         pattern = make_pattern(category, params)
         edge_length = config.edge_length
         garment = triangulate_pattern(pattern, edge_length=edge_length)

@@ -1,6 +1,6 @@
 """Procedural body motions for the synthetic world: A-pose rest, walk, turn and dance.
 
-A :class:`Motion` is a sequence of poses at 60 fps in the format of :mod:`dmap.synth.body`
+A :class:`Motion` is a sequence of poses at 60 fps in the format of :mod:`dmap.body`
 (``(len(POSE_BONES), 3)`` rotation vectors in world axes: x the person's left, y up, z front).
 Every motion starts exactly at the rest A-pose (frame 0 is the zero pose) and blends into its
 target movement over ``blend_frames`` with a smoothstep ramp, so a garment draped on the rest
@@ -23,7 +23,7 @@ import numpy as np
 
 from dmap._checks import check_array
 from dmap.errors import InputError
-from dmap.synth.body import POSE_BONES
+from dmap.body import POSE_BONES
 
 FPS: int = 60
 """Frames per second of every motion."""

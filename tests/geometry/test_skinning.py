@@ -99,14 +99,14 @@ def test_weights_are_normalised_transferred_and_diffused():
 
 @pytest.fixture(scope="module")
 def low_model():
-    from dmap.synth.body import BodyModel
+    from dmap.body import BodyModel
 
     return BodyModel("low")
 
 
 def test_body_skinning_reproduces_the_posed_body(low_model):
     from dmap.geometry.skinning import body_skinning
-    from dmap.synth.body import POSE_BONES, BodyShape
+    from dmap.body import POSE_BONES, BodyShape
 
     shape = BodyShape(gender=0.2, height=0.6)
     pose = np.zeros((len(POSE_BONES), 3), np.float32)

@@ -16,7 +16,7 @@ def samples():
 
 
 def test_anchor_is_the_joint_of_the_rest_body(samples):
-    from dmap.synth.body import BodyModel, BodyShape
+    from dmap.body import BodyModel, BodyShape
 
     for category, s in samples.items():
         a = rest_anchor_point(s.body_params, category)

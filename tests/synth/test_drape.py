@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmap.synth.body import BodyModel, BodyShape, measurements
+from dmap.body import BodyModel, BodyShape
+from dmap.synth.body import measurements
 from dmap.synth.drape import DrapeSettings, drape, quality, wrap_garment, wrap_panels
 from dmap.synth.motion import sample_motion
 from dmap.synth.patterns import make_pattern, sample_params
