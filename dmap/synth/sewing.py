@@ -343,7 +343,7 @@ def _check_edge_manifold(mesh: GarmentMesh) -> None:
 
 def flat_rest_vertices(mesh: GarmentMesh, depth: float = 0.05, y_offset: float = 0.0) -> np.ndarray:
     """Place the panels flat: front at ``z = +depth``, back at ``z = -depth`` (a fallback and test
-    placement; draping around a body is ``dmap.synth.drape``'s job).
+    placement; the start around a body is ``dmap.synth.wrap``'s, draping ``dmap.synth.drape``'s).
 
     ``x = u * scale``, ``y = v * scale + y_offset``; a seam vertex takes the mean of its panel
     vertices' positions, so seams sit at ``z = 0``.

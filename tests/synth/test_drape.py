@@ -1,4 +1,4 @@
-"""Tests of dmap.synth.drape: the wrapped start (fast) and one short simulation (slow)."""
+"""Tests of dmap.synth.wrap (the wrapped start, fast) and dmap.synth.drape (short simulations, slow)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ import pytest
 
 from dmap.body import BodyModel, BodyShape
 from dmap.synth.body import measurements
-from dmap.synth.drape import DrapeSettings, drape, quality, wrap_garment, wrap_panels
+from dmap.synth.drape import DrapeSettings, drape, quality
 from dmap.synth.motion import sample_motion
 from dmap.synth.patterns import make_pattern, sample_params
 from dmap.synth.sewing import triangulate_pattern
+from dmap.synth.wrap import WrapSettings, wrap_garment, wrap_panels
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +34,7 @@ def test_settings_material():
     mu, lam = s.lame
     assert mu == pytest.approx(23569, rel=1e-3) and lam == pytest.approx(44392, rel=1e-3)
     assert s.area_density == pytest.approx(0.2002, rel=1e-3)
+    assert s.wrap == WrapSettings()  # the simulation starts from the default wrap
 
 
 @pytest.mark.parametrize("category", ["skirt", "trousers", "shirt", "open_shirt"])
