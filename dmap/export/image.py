@@ -1,0 +1,98 @@
+"""Export of the image models (back normals, mapping) to ONNX, with a parity check against torch.
+
+The graph meets :func:`dmap.mapping.onnx_network.image_model_contract`: a fixed image size (the
+network's ``sample_size``), a free batch, and dmap's metadata (``dmap.stage``, ``dmap.variant``,
+channel names) in the model's ``metadata_props``.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class _Regression(nn.Module):
+    def __init__(self, model: Any) -> None:
+        super().__init__()
+        self.unet = model.unet
+
+    def forward(self, cond: torch.Tensor, category: torch.Tensor) -> torch.Tensor:
+        return self.unet(cond, torch.zeros_like(category), class_labels=category).sample
+
+
+class _Diffusion(nn.Module):
+    def __init__(self, model: Any) -> None:
+        super().__init__()
+        self.unet = model.unet
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, category: torch.Tensor) -> torch.Tensor:
+        return self.unet(torch.cat([x_t, cond], 1), t, class_labels=category).sample
+
+
+def _example_inputs(cfg: Any, batch: int, seed: int) -> dict[str, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    h, w = cfg.sample_size
+    feeds = {}
+    if cfg.in_channels:
+        feeds["x_t"] = torch.randn(batch, cfg.in_channels, h, w, generator=gen)
+        feeds["t"] = torch.randint(0, 1000, (batch,), generator=gen)
+    feeds["cond"] = torch.randn(batch, cfg.cond_channels, h, w, generator=gen)
+    feeds["category"] = torch.randint(0, cfg.num_class_embeds or 1, (batch,), generator=gen)
+    return feeds
+
+
+def export_image_network(model: Any, path: str | Path, stage: str, metadata: dict | None = None) -> Path:
+    """Write ``model`` (a :class:`dmap.diffusion.unet.DenoiserModel`) as an ONNX file.
+
+    Args:
+        model: the torch network (regression if ``in_channels == 0``, else diffusion).
+        path: target ``.onnx`` file (written atomically).
+        stage: ``back_normal_model`` or ``mapping_model``.
+        metadata: extra ``metadata_props`` (stringified as JSON).
+
+    Returns:
+        The file.
+    """
+    import onnx
+
+    cfg = model.config
+    model = model.eval().float()
+    wrapper = _Diffusion(model) if cfg.in_channels else _Regression(model)
+    feeds = _example_inputs(cfg, 1, 0)
+    names = list(feeds)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".onnx.partial")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        torch.onnx.export(wrapper, tuple(feeds.values()), str(tmp), input_names=names, output_names=["out"],
+                          dynamo=False, opset_version=17,
+                          dynamic_axes={**{n: {0: "B"} for n in names}, "out": {0: "B"}})
+    proto = onnx.load(str(tmp))
+    props = {"dmap.stage": stage, "dmap.variant": "diffusion" if cfg.in_channels else "regression",
+             "dmap.unet": json.dumps(cfg.to_dict()), **{k: json.dumps(v) for k, v in (metadata or {}).items()}}
+    for k, v in props.items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(proto, str(tmp))
+    tmp.replace(path)
+    return path
+
+
+def parity(model: Any, path: str | Path, batch: int = 2, seed: int = 1) -> float:
+    """Max absolute difference between torch and onnxruntime on the same random inputs."""
+    from dmap.mapping.onnx_network import OnnxImageNetwork
+
+    cfg = model.config
+    net = OnnxImageNetwork(path, "parity", cfg.cond_channels, cfg.out_channels)
+    feeds = _example_inputs(cfg, batch, seed)
+    with torch.no_grad():
+        ref = model.eval()(feeds.get("x_t"), feeds.get("t", 0), feeds["cond"], feeds["category"])
+    got = net(feeds.get("x_t"), feeds.get("t", 0), feeds["cond"], feeds["category"])
+    return float(np.abs(got.numpy() - ref.numpy()).max())

@@ -1,0 +1,73 @@
+"""Loading an image model's checkpoint folder as an :class:`~dmap.mapping.predict.ImageNetwork`.
+
+A checkpoint folder holds ``config.json`` (the UNet settings and metadata naming the model and its
+channel layout) and ``model.safetensors`` (or ``ema.safetensors`` in a training run's
+``checkpoint/``). Weights are read with safetensors only. Everything about the file is checked
+before use, and a mismatch is one line naming the file and what is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from dmap.errors import ModelFileError
+
+
+def resolve_weights(location: str) -> Path:
+    """An asset URI (``builtin://...``) or a path, as an existing folder."""
+    from dmap.registry import resolve_asset
+
+    path = Path(resolve_asset(location)) if "://" in location else Path(location)
+    if not path.exists():
+        raise ModelFileError(f"image-model weights {location} not found; train them with dmap-train "
+                             "task=back_normals|mapping or give weights=<checkpoint folder>")
+    return path
+
+
+def load_image_network(location: str, stage: str, cond_channels: int, out_channels: int):
+    """Load and check a torch image network.
+
+    Args:
+        location: checkpoint folder (or asset URI).
+        stage: ``back_normal_model`` or ``mapping_model`` (for messages).
+        cond_channels, out_channels: the layout the stage needs.
+
+    Returns:
+        :class:`dmap.mapping.predict.TorchImageNetwork`.
+
+    Raises:
+        ModelFileError: missing files, a config of another model, wrong channel counts, or weights
+            that do not fit the config.
+    """
+    from dmap.diffusion.unet import load_denoiser
+    from dmap.mapping.predict import TorchImageNetwork
+
+    path = resolve_weights(location)
+    weights = "model.safetensors"
+    if not (path / weights).is_file() and (path / "ema.safetensors").is_file():
+        weights = "ema.safetensors"
+    try:
+        model, meta = load_denoiser(path, weights_file=weights)
+    except (FileNotFoundError, ValueError) as exc:
+        raise ModelFileError(f"{stage} weights {path}: {exc}") from None
+    cfg = model.config
+    if cfg.cond_channels != cond_channels or cfg.out_channels != out_channels:
+        raise ModelFileError(f"{stage} weights {path}: the network takes {cfg.cond_channels} condition channels and "
+                             f"predicts {cfg.out_channels}, this stage needs {cond_channels} and {out_channels}; "
+                             "is it the other image model?")
+    if cfg.in_channels not in (0, out_channels):
+        raise ModelFileError(f"{stage} weights {path}: in_channels {cfg.in_channels} is neither 0 (regression) "
+                             f"nor {out_channels} (diffusion)")
+    if cfg.num_class_embeds is None:
+        raise ModelFileError(f"{stage} weights {path}: the network has no category embedding")
+    return TorchImageNetwork(model.float())
+
+
+def read_metadata(location: str) -> dict:
+    """The metadata stored in a checkpoint folder's ``config.json``."""
+    path = resolve_weights(location)
+    try:
+        return json.loads((path / "config.json").read_text()).get("metadata", {})
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"{path / 'config.json'}: {exc}") from None

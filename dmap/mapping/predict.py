@@ -1,0 +1,187 @@
+"""Run an image model on the pipeline's types: back normals N_B (Sec. 4.1) and the mapping (Sec. 4.2).
+
+The network is any :class:`ImageNetwork`: a callable ``(x_t, t, cond, category) -> prediction`` on
+``(B, C, H, W)`` float32 tensors with the attributes below, which both the torch denoiser
+(:class:`dmap.diffusion.unet.DenoiserModel`) and an onnxruntime session wrapper provide. A
+regression network (``in_channels == 0``) is run once; a diffusion network is sampled with DDIM.
+
+Body order (the mapping model): a visible garment pixel lies in front of the body along the view
+axis, so ``D^g <= D^b - gap`` wherever the body renders (both views, each depth measured from its
+own camera plane). :class:`MappingSettings.body_order` enforces it on the prediction (for the
+diffusion variant on ``x_0`` at every step, so the remaining steps stay consistent with it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+
+from dmap.errors import InputError
+from dmap.mapping import conditions as C
+from dmap.types import BodyEstimate, MappingOutput, NormalMaps, category_index
+
+
+@runtime_checkable
+class ImageNetwork(Protocol):
+    """What the predictors need of a network (torch module or ONNX session wrapper).
+
+    Attributes:
+        in_channels: channels of ``x_t`` (0 for a regression network).
+        out_channels: channels predicted.
+        cond_channels: channels of the conditions.
+        sample_size: ``(H, W)`` the network takes.
+    """
+
+    in_channels: int
+    out_channels: int
+    cond_channels: int
+    sample_size: tuple[int, int]
+
+    def __call__(self, x_t: torch.Tensor | None, t: Any, cond: torch.Tensor, category: Any) -> torch.Tensor:
+        ...
+
+
+class TorchImageNetwork:
+    """:class:`ImageNetwork` over a :class:`dmap.diffusion.unet.DenoiserModel`."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model.eval()
+        cfg = model.config
+        self.in_channels, self.out_channels = cfg.in_channels, cfg.out_channels
+        self.cond_channels, self.sample_size = cfg.cond_channels, tuple(cfg.sample_size)
+
+    @torch.no_grad()
+    def __call__(self, x_t, t, cond, category):
+        return self.model(x_t, t, cond, category)
+
+
+@dataclass
+class SamplingSettings:
+    """How a diffusion image model is sampled (ignored by regression networks).
+
+    Attributes:
+        num_steps: DDIM steps.
+        eta: DDIM stochasticity.
+        seed: seed of the initial noise.
+    """
+
+    num_steps: int = 20
+    eta: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class MappingSettings:
+    """Inference settings of the mapping model.
+
+    Attributes:
+        body_order: keep the predicted garment depth in front of the body (see the module docstring).
+        body_gap: minimum distance (m) of the garment in front of the body where it is enforced.
+        sampling: diffusion sampling settings.
+    """
+
+    body_order: bool = True
+    body_gap: float = 0.0
+    sampling: SamplingSettings = field(default_factory=SamplingSettings)
+
+
+def check_image_size(net: ImageNetwork, shape: tuple[int, int], what: str) -> None:
+    """One-line error when the observations are not of the network's size."""
+    if None in tuple(net.sample_size):  # a graph with free image dimensions takes any size
+        return
+    if tuple(shape) != tuple(net.sample_size):
+        raise InputError(f"the {what} network takes {net.sample_size[0]}x{net.sample_size[1]} images but the "
+                         f"observations are {shape[0]}x{shape[1]}; render or crop them to the network's size "
+                         "(or use a network trained at this size)")
+
+
+def run_network(net: ImageNetwork, cond: np.ndarray, category: str,
+                sampling: SamplingSettings | None = None, project: Any = None) -> np.ndarray:
+    """The network's ``x_0`` for one image: one pass (regression) or DDIM sampling (diffusion).
+
+    Args:
+        net: the network.
+        cond: ``(Cc, H, W)`` conditions.
+        category: garment category.
+        sampling: diffusion settings.
+        project: optional ``x0 (1, C, H, W) -> x0`` applied to the predicted ``x_0`` (constraints).
+
+    Returns:
+        ``(C, H, W)`` float32.
+    """
+    if cond.shape[0] != net.cond_channels:
+        raise InputError(f"the network takes {net.cond_channels} condition channels, got {cond.shape[0]}")
+    c = torch.from_numpy(np.ascontiguousarray(cond, np.float32))[None]
+    cat = torch.tensor([category_index(category)], dtype=torch.long)
+    if net.in_channels == 0:
+        x0 = net(None, torch.zeros(1, dtype=torch.long), c, cat)
+        if project is not None:
+            x0 = project(x0)
+        return x0[0].detach().cpu().numpy().astype(np.float32)
+    from dmap.diffusion.schedule import NoiseSchedule
+
+    s = sampling or SamplingSettings()
+    schedule = NoiseSchedule()
+    scheduler = schedule.make_scheduler("ddim", timestep_spacing="trailing")
+    scheduler.set_timesteps(s.num_steps)
+    gen = torch.Generator().manual_seed(s.seed)
+    x = torch.randn((1, net.in_channels, *cond.shape[1:]), generator=gen)
+    for t in scheduler.timesteps.tolist():
+        eps = net(x, torch.tensor([t], dtype=torch.long), c, cat)
+        if project is not None:  # constrain x_0 and step with the eps that matches it
+            x0 = schedule.x0_from_eps(x, t, eps).clamp(-3, 3)
+            eps = schedule.eps_from_x0(x, t, project(x0))
+        x = scheduler.step(eps, t, x, eta=s.eta, generator=gen).prev_sample
+    return x[0].detach().cpu().numpy().astype(np.float32)
+
+
+def predict_back_normals(net: ImageNetwork, normals: NormalMaps, body: BodyEstimate, category: str,
+                         sampling: SamplingSettings | None = None) -> NormalMaps:
+    """N_B and the back garment mask from N_F, S and D^b (paper Sec. 4.1)."""
+    check_image_size(net, tuple(np.asarray(normals.front_mask).shape), "back-normal")
+    cond, _ = C.back_normal_conditions(np.asarray(normals.front), np.asarray(normals.front_mask),
+                                       np.asarray(body.part_seg_front), np.asarray(body.depth_front),
+                                       np.asarray(body.part_seg_back), np.asarray(body.depth_back))
+    pred = run_network(net, cond, category, sampling)
+    back, back_mask = C.decode_back_normals(pred)
+    return replace(normals, back=back, back_mask=back_mask)
+
+
+def _body_order_projection(cond: np.ndarray, gap: float):
+    """``x0 -> x0`` with the encoded garment depth clamped in front of the encoded body depth."""
+    layout = C.MAPPING_COND_NAMES
+    out = []
+    for k, view in enumerate(("f", "b")):
+        bd = torch.from_numpy(cond[layout.index(f"body_depth_{view}")])
+        has_body = torch.from_numpy(cond[layout.index(f"parts_{view}")] > 0)
+        out.append((4 * k + 3, bd - gap / C.DEPTH_SCALE, has_body))
+
+    def project(x0: torch.Tensor) -> torch.Tensor:
+        x0 = x0.clone()
+        for ch, limit, has_body in out:
+            d = x0[:, ch]
+            x0[:, ch] = torch.where(has_body, torch.minimum(d, limit), d)
+        return x0
+
+    return project
+
+
+def predict_mapping(net: ImageNetwork, normals: NormalMaps, body: BodyEstimate, category: str,
+                    settings: MappingSettings | None = None) -> MappingOutput:
+    """C = (u, v, side) and D^g, front and back, from N = (N_F, N_B), S and D^b (paper Sec. 4.2)."""
+    s = settings or MappingSettings()
+    if normals.back is None:
+        raise InputError("the mapping model needs back normals: run a back-normal model first")
+    mf, mb = np.asarray(normals.front_mask, bool), np.asarray(normals.back_mask, bool)
+    check_image_size(net, mf.shape, "mapping")
+    cond, ref = C.mapping_conditions(np.asarray(normals.front), mf, np.asarray(normals.back), mb,
+                                     np.asarray(body.part_seg_front), np.asarray(body.depth_front),
+                                     np.asarray(body.part_seg_back), np.asarray(body.depth_back))
+    project = _body_order_projection(cond, s.body_gap) if s.body_order else None
+    pred = run_network(net, cond, category, s.sampling, project)
+    out = C.decode_mapping(pred, mf, mb, ref)
+    return MappingOutput(out["coords_front"], out["coords_back"], out["depth_front"], out["depth_back"],
+                         mf.copy(), mb.copy())

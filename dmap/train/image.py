@@ -1,0 +1,186 @@
+"""Training of the image-space models: back normals (paper Sec. 4.1) and the mapping (Sec. 4.2).
+
+Both models are one network per stage conditioned on the garment category (a class embedding),
+in two variants:
+
+* ``regression``: one forward pass ``x_0 = f(conditions)``, trained by a masked MSE on ``x_0``;
+* ``diffusion``: the paper's conditional DDPM ``eps(x_t, t, conditions)`` with its loss.
+
+The data are many rendered views per drape (:mod:`dmap.mapping.views`), cached once before the
+loop and augmented per item (noisy N_F and N_B, a shifted body, ragged masks), so the networks are
+not trained only on perfect oracle inputs. The loop itself is :func:`dmap.train.diffusion.train_diffusion`
+(resumable checkpoints, EMA, a progress bar and a JSONL loss log).
+
+Run-folder layout: ``checkpoint/`` (see ``dmap.train.diffusion``), ``loss.jsonl`` and ``run.json``
+(settings, the sample list's digest and the view cache it trained on).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any, Callable
+
+from dmap.errors import ConfigError
+from dmap.mapping import conditions as C
+from dmap.mapping.views import Augmentation, ViewCacheSettings
+
+RUN_FILE = "run.json"
+
+
+class ImageModel(Enum):
+    """Which image-space model."""
+
+    back_normals = "back_normals"
+    mapping = "mapping"
+
+
+class Variant(Enum):
+    """Single-pass regression or the paper's conditional diffusion model."""
+
+    regression = "regression"
+    diffusion = "diffusion"
+
+
+CHANNELS = {
+    ImageModel.back_normals: (C.BACK_NORMAL_COND_CHANNELS, C.BACK_NORMAL_TARGET_CHANNELS),
+    ImageModel.mapping: (C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS),
+}
+"""(condition channels, target channels) of each model (``dmap.mapping.conditions``)."""
+
+
+@dataclass
+class NetworkSettings:
+    """The UNet of an image model (``dmap.diffusion.unet.UNetConfig``; channel counts follow the model).
+
+    The default is small enough to train on two CPU cores (2.1M parameters, ~4 MB in fp16); the
+    paper-scale network is ``block_out_channels=[64,128,256,256] norm_num_groups=32`` at
+    ``views.resolution=192`` on a GPU.
+    """
+
+    block_out_channels: list[int] = field(default_factory=lambda: [32, 48, 64, 96])
+    layers_per_block: int = 1
+    attention_levels: int = 1
+    norm_num_groups: int = 16
+    attention_head_dim: int = 8
+
+
+@dataclass
+class ImageTrainSettings:
+    """Everything a run of ``dmap-train task=back_normals|mapping`` trains with.
+
+    Attributes:
+        model: back normals or mapping.
+        variant: regression (default) or diffusion.
+        views: what the view cache renders.
+        augmentation: imperfections of the conditions during training.
+        network: the UNet.
+        train: optimisation (``dmap.train.diffusion.TrainConfig`` fields).
+        cache_root: parent folder of view caches.
+        cache_workers: processes rendering the cache.
+    """
+
+    model: ImageModel = ImageModel.mapping
+    variant: Variant = Variant.regression
+    views: ViewCacheSettings = field(default_factory=ViewCacheSettings)
+    augmentation: Augmentation = field(default_factory=Augmentation)
+    network: NetworkSettings = field(default_factory=NetworkSettings)
+    steps: int = 6000
+    batch_size: int = 8
+    lr: float = 1e-3
+    warmup_steps: int = 200
+    ema_decay: float = 0.999
+    checkpoint_every: int = 100
+    log_every: int = 10
+    seed: int = 0
+    device: str = "auto"
+    num_workers: int = 0
+    progress: bool = True
+    cache_root: str = ".cache/views"
+    cache_workers: int = 1
+
+
+def unet_config(s: ImageTrainSettings) -> Any:
+    """The ``UNetConfig`` of a run: conditions and target channels from the model, a category embedding."""
+    from dmap.diffusion.unet import UNetConfig
+    from dmap.types import CATEGORIES
+
+    cond, target = CHANNELS[s.model]
+    n = s.network
+    return UNetConfig(
+        in_channels=0 if s.variant == Variant.regression else target,
+        out_channels=target, cond_channels=cond,
+        sample_size=(s.views.resolution, s.views.resolution),
+        block_out_channels=tuple(n.block_out_channels), layers_per_block=n.layers_per_block,
+        attention_levels=n.attention_levels, num_class_embeds=len(CATEGORIES),
+        norm_num_groups=n.norm_num_groups, attention_head_dim=n.attention_head_dim)
+
+
+def train_config(s: ImageTrainSettings) -> Any:
+    from dmap.train.diffusion import TrainConfig
+
+    return TrainConfig(steps=s.steps, batch_size=s.batch_size, lr=s.lr, warmup_steps=s.warmup_steps,
+                       ema_decay=s.ema_decay, checkpoint_every=s.checkpoint_every, log_every=s.log_every,
+                       objective="regression" if s.variant == Variant.regression else "epsilon",
+                       seed=s.seed, device=s.device, num_workers=s.num_workers, progress=s.progress)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, Enum):
+        return obj.value
+    if dataclasses.is_dataclass(obj):
+        return {k: _jsonable(v) for k, v in dataclasses.asdict(obj).items()}
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def prepare_views(data_root: str, s: ImageTrainSettings, log: Callable[[str], None] = print) -> Path:
+    """Render (or reuse) the view cache of every sample under ``data_root`` (all splits)."""
+    from dmap.mapping.views import build_view_cache
+    from dmap.train.data import select_samples
+
+    samples = select_samples(data_root, split="all")
+    return build_view_cache(samples.paths(), s.cache_root, s.views, samples.sha256(),
+                            workers=s.cache_workers, progress=s.progress, log=log)
+
+
+def train_image_model(data_root: str, out_dir: str | Path, s: ImageTrainSettings, resume: bool = True,
+                      log: Callable[[str], None] = print, max_drapes: int | None = None) -> Any:
+    """Train (or resume) one image model on the train split of ``data_root``.
+
+    Args:
+        data_root: a ``dmap-synth`` dataset folder.
+        out_dir: run folder.
+        s: settings.
+        resume: continue from ``out_dir``'s checkpoint (same network required).
+        log: receives progress lines.
+        max_drapes: train on only this many drapes (tests).
+
+    Returns:
+        ``dmap.train.diffusion.TrainResult``.
+    """
+    from dmap.mapping.views import ViewDataset
+    from dmap.train.diffusion import train_diffusion
+
+    if s.variant == Variant.diffusion and s.batch_size < 2:
+        raise ConfigError("the diffusion variant needs batch_size >= 2")
+    out = Path(out_dir)
+    cache = prepare_views(data_root, s, log)
+    data = ViewDataset(cache, s.model.value, augmentation=s.augmentation, seed=s.seed, split="train",
+                       max_drapes=max_drapes)
+    log(f"{s.model.value} ({s.variant.value}): {len(data)} views of the train split from {cache}")
+    out.mkdir(parents=True, exist_ok=True)
+    record = {"task": s.model.value, "settings": _jsonable(s), "data_root": str(data_root),
+              "view_cache": str(cache), "num_views": len(data)}
+    (out / RUN_FILE).write_text(json.dumps(record, indent=2))
+    meta = {"image_model": s.model.value, "variant": s.variant.value,
+            "conditions": list(C.BACK_NORMAL_COND_NAMES if s.model == ImageModel.back_normals else C.MAPPING_COND_NAMES),
+            "targets": list(C.BACK_NORMAL_TARGET_NAMES if s.model == ImageModel.back_normals else C.MAPPING_TARGET_NAMES),
+            "depth_scale": C.DEPTH_SCALE, "num_parts": C.NUM_PARTS}
+    return train_diffusion(data, unet_config(s), train_config(s), out_dir=out, resume=resume, metadata=meta)

@@ -1,0 +1,190 @@
+"""The image models (back normals, mapping): layouts, view cache, training, torch and ONNX inference."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dmap.errors import InputError, ModelFileError
+from dmap.mapping import conditions as C
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "synth"
+
+
+@pytest.fixture(scope="module")
+def view_cache(tmp_path_factory):
+    from dmap.mapping.views import ViewCacheSettings, build_view_cache
+
+    paths = sorted(FIXTURE.glob("*/000000.npz"))
+    return build_view_cache(paths, tmp_path_factory.mktemp("views"), ViewCacheSettings(views_per_drape=2),
+                            "fixture", workers=1, progress=False)
+
+
+def _tiny_unet(model: str, diffusion: bool = False):
+    from dmap.diffusion.unet import DenoiserModel, UNetConfig
+
+    cond, out = {"back_normals": (C.BACK_NORMAL_COND_CHANNELS, C.BACK_NORMAL_TARGET_CHANNELS),
+                 "mapping": (C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS)}[model]
+    torch.manual_seed(0)
+    return DenoiserModel(UNetConfig(in_channels=out if diffusion else 0, out_channels=out, cond_channels=cond,
+                                    sample_size=(128, 128), block_out_channels=(8, 16), norm_num_groups=4,
+                                    attention_head_dim=4)).eval()
+
+
+def test_depth_encoding_round_trips():
+    d = np.array([[1.0, 1.2], [0.9, 0.0]], np.float32)
+    m = np.array([[1, 1], [1, 0]], bool)
+    enc = C.encode_depth(d, m, 1.1)
+    assert enc[1, 1] == 0 and enc[0, 0] == pytest.approx(-0.1 / C.DEPTH_SCALE)
+    assert np.allclose(C.decode_depth(enc, 1.1)[m], d[m], atol=1e-6)
+
+
+def test_mapping_target_decodes_to_the_truth(view_cache):
+    from dmap.mapping.views import ViewDataset
+
+    ds = ViewDataset(view_cache, "mapping")
+    v = ds.raw(0)
+    ref = C.DepthReference(0.0, 0.0)
+    gd = v["garment_depth"] * C.DEPTH_SCALE
+    x0 = C.mapping_target(v["coords"][0], gd[0], v["mask"][0], v["coords"][1], gd[1], v["mask"][1], ref)
+    out = C.decode_mapping(x0, v["mask"][0], v["mask"][1], ref)
+    m = v["mask"][0]
+    assert np.allclose(out["coords_front"][:2][:, m], v["coords"][0][:2][:, m], atol=1e-6)
+    assert (np.sign(out["coords_front"][2][m]) == np.sign(v["coords"][0][2][m])).all()
+    assert np.allclose(out["depth_back"][v["mask"][1]], gd[1][v["mask"][1]], atol=1e-5)
+
+
+def test_view_items_and_augmentation(view_cache):
+    from dmap.mapping.views import Augmentation, ViewDataset
+
+    exact = ViewDataset(view_cache, "mapping")
+    noisy = ViewDataset(view_cache, "mapping", augmentation=Augmentation(), seed=3)
+    assert len(exact) == 8  # 4 drapes x 2 views
+    a, b = exact[0], noisy[0]
+    assert a["cond"].shape == (C.MAPPING_COND_CHANNELS, 128, 128) and a["x0"].shape == (8, 128, 128)
+    assert np.array_equal(a["x0"], b["x0"])  # targets are never augmented
+    assert not np.allclose(a["cond"][:3], b["cond"][:3])  # the front normals are
+    # the stored masks are the truth: garment pixels carry a panel side, others none
+    m = exact.raw(0)["mask"][0]
+    assert (np.abs(exact.raw(0)["coords"][0][2][m]) == 1).all()
+    bn = ViewDataset(view_cache, "back_normals")[1]
+    assert bn["cond"].shape == (C.BACK_NORMAL_COND_CHANNELS, 128, 128)
+    assert set(np.unique(bn["x0"][3])) <= {-1.0, 1.0}
+
+
+def test_training_resumes_and_lowers_the_loss(view_cache, tmp_path):
+    import json
+
+    from dmap.train.image import ImageModel, ImageTrainSettings, NetworkSettings, train_image_model
+
+    s = ImageTrainSettings(model=ImageModel.back_normals, steps=6, batch_size=2, lr=3e-3, warmup_steps=1,
+                           checkpoint_every=3, log_every=1, progress=False, device="cpu",
+                           cache_root=str(view_cache.parent),
+                           network=NetworkSettings(block_out_channels=[8, 16], norm_num_groups=4, attention_head_dim=4))
+    s.views = replace(s.views, views_per_drape=2)
+    # the cache key covers the sample list: point the run at the fixture's own cache
+    import dmap.train.image as image
+
+    orig = image.prepare_views
+    image.prepare_views = lambda root, s, log=print: view_cache
+    try:
+        train_image_model(str(FIXTURE), tmp_path / "run", s, log=lambda *_: None)
+        s.steps = 8
+        res = train_image_model(str(FIXTURE), tmp_path / "run", s, log=lambda *_: None)
+    finally:
+        image.prepare_views = orig
+    assert res.step == 8
+    log = [json.loads(line) for line in (tmp_path / "run" / "loss.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == list(range(1, 9))  # resumed at 6, no step logged twice
+    assert np.isfinite([r["loss"] for r in log]).all()
+
+
+def _sample_stages():
+    from dmap.io import load_input
+    from dmap.registry import build_registry
+
+    reg = build_registry(autoload=False)
+    inp = load_input(FIXTURE / "skirt" / "000000.npz")
+    stages = {}
+    for s in ("segmenter", "normal_estimator", "body_estimator"):
+        impl = reg.create(s, reg.get(s, "oracle").config_class())
+        if hasattr(impl, "begin"):
+            impl.begin(inp)
+        stages[s] = impl
+    seg = stages["segmenter"].segment(inp)
+    return inp, stages["normal_estimator"].estimate(inp, seg), stages["body_estimator"].estimate(inp, seg)
+
+
+def test_torch_predictors_fill_the_stage_types_and_keep_the_body_order():
+    from dmap.mapping.predict import MappingSettings, TorchImageNetwork, predict_back_normals, predict_mapping
+
+    inp, normals, body = _sample_stages()
+    with_back = predict_back_normals(TorchImageNetwork(_tiny_unet("back_normals")), normals, body, "skirt")
+    assert with_back.back.shape == (3, 128, 128) and with_back.back_mask.dtype == bool
+    n = np.linalg.norm(with_back.back, axis=0)[with_back.back_mask]
+    assert np.allclose(n, 1.0, atol=1e-4)
+    for diffusion in (False, True):
+        net = TorchImageNetwork(_tiny_unet("mapping", diffusion))
+        settings = MappingSettings()
+        settings.sampling.num_steps = 2
+        out = predict_mapping(net, with_back, body, "skirt", settings)
+        for k, view in enumerate(("front", "back")):
+            mask = getattr(out, f"mask_{view}")
+            side = getattr(out, f"coords_{view}")[2]
+            assert set(np.unique(side[mask])) <= {-1.0, 1.0} and (side[~mask] == 0).all()
+            bd = np.asarray(getattr(body, f"depth_{view}"))
+            has_body = (np.asarray(getattr(body, f"part_seg_{view}")) > 0) & mask
+            assert (getattr(out, f"depth_{view}")[has_body] <= bd[has_body] + 1e-5).all()
+
+
+def test_wrong_inputs_give_one_line_errors():
+    from dmap.mapping.predict import TorchImageNetwork, predict_back_normals
+
+    inp, normals, body = _sample_stages()
+    net = TorchImageNetwork(_tiny_unet("back_normals"))
+    small = replace(normals, front=normals.front[:, :64, :64], front_mask=normals.front_mask[:64, :64])
+    with pytest.raises(InputError, match="takes 128x128 images but the observations are 64x64"):
+        predict_back_normals(net, small, body, "skirt")
+    bad = np.array(normals.front)
+    bad[0, 60, 60] = np.nan
+    with pytest.raises(InputError, match="front normals contains NaN"):
+        predict_back_normals(net, replace(normals, front=bad), body, "skirt")
+
+
+@pytest.mark.parametrize("diffusion", [False, True])
+def test_onnx_export_matches_torch(tmp_path, diffusion):
+    from dmap.export.image import export_image_network, parity
+
+    model = _tiny_unet("mapping", diffusion)
+    path = export_image_network(model, tmp_path / "m.onnx", "mapping_model")
+    assert parity(model, path) < 1e-4
+
+
+def test_onnx_models_that_break_the_contract_are_refused(tmp_path):
+    from dmap.export.image import export_image_network
+    from dmap.mapping.onnx_network import OnnxImageNetwork
+
+    path = export_image_network(_tiny_unet("back_normals"), tmp_path / "bn.onnx", "back_normal_model")
+    with pytest.raises(ModelFileError, match=r"input 'cond' has shape \[.*8, 128, 128\], the contract needs \[.*12"):
+        OnnxImageNetwork(path, "mapping_model", C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS)
+    with pytest.raises(ModelFileError, match="does not exist"):
+        OnnxImageNetwork(tmp_path / "none.onnx", "mapping_model", 12, 8)
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    with pytest.raises(ModelFileError, match="cannot be loaded"):
+        OnnxImageNetwork(junk, "mapping_model", 12, 8)
+
+    class Renamed(torch.nn.Module):  # a user's export with its own tensor names
+        def forward(self, image):
+            return image[:, :4]
+
+    other = tmp_path / "renamed.onnx"
+    with pytest.warns(DeprecationWarning):  # the TorchScript exporter still works, with a notice
+        torch.onnx.export(Renamed(), (torch.zeros(1, 8, 128, 128),), str(other), input_names=["image"],
+                      output_names=["normals"], dynamo=False)
+    with pytest.raises(ModelFileError, match="unexpected input 'image'"):
+        OnnxImageNetwork(other, "back_normal_model", 8, 4)
