@@ -15,8 +15,9 @@ defaults:
   - _self_
   - experiment: null
 
-# What to reconstruct: a synthetic sample (.npz) or an image file.
-input: ${paths.examples_dir}/synthetic_skirt.npz
+# What to reconstruct: a synthetic sample (.npz) or an image file, as a path or an asset URI
+# (builtin://... resolves to the files the built-in plugins ship; this one is the shipped example).
+input: builtin://examples/synthetic_skirt.npz
 # Where results go. Defaults to Hydra's run directory; give output_dir=... to choose.
 output_dir: ${paths.output_dir}
 # Overwrite an existing, non-empty output directory.

@@ -1,7 +1,9 @@
 """Reading inputs and writing reconstructions.
 
 Inputs are either an image file (PNG/JPEG, read with OpenCV) or a synthetic sample (``.npz`` written
-by ``dmap-synth``; its ground truth is attached for the oracle test doubles and for metrics).
+by ``dmap-synth``; its ground truth is attached for the oracle test doubles and for metrics), given as
+a path or as an asset URI that a plugin resolves (the shipped example is
+``builtin://examples/synthetic_skirt.npz``).
 Outputs are written atomically: everything goes to a hidden sibling folder first and is moved into
 place only when all files are complete, so a failed run leaves no partial result.
 """
@@ -21,13 +23,6 @@ from dmap.errors import InputError
 from dmap.types import ImageInput, Reconstruction
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
-
-
-def examples_dir() -> Path:
-    """Folder of the shipped example inputs (installed with the built-in plugins)."""
-    import dmap_plugins
-
-    return Path(dmap_plugins.__file__).resolve().parent / "assets" / "examples"
 
 
 def load_image(path: str | os.PathLike) -> np.ndarray:
@@ -51,8 +46,22 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray((data.astype(np.float32) / scale).transpose(2, 0, 1))
 
 
-def load_input(path: str | os.PathLike) -> ImageInput:
-    """Load an image or a synthetic sample as an :class:`~dmap.types.ImageInput`."""
+def load_input(path: str | os.PathLike, registry: Any = None) -> ImageInput:
+    """Load an image or a synthetic sample as an :class:`~dmap.types.ImageInput`.
+
+    Args:
+        path: a file, or an asset URI that a plugin resolves (``builtin://examples/synthetic_skirt.npz``
+            is the shipped example; ``dmap.registry.resolve_asset``).
+        registry: the registry whose plugins resolve an asset URI (default: the process-wide one).
+
+    Raises:
+        InputError: the file is missing or neither an image nor a synthetic sample.
+        ConfigError: no plugin provides the asset URI.
+    """
+    if "://" in str(path):
+        from dmap.registry import resolve_asset
+
+        path = resolve_asset(str(path), registry)
     p = Path(path)
     if p.suffix.lower() == ".npz":
         if not p.is_file():

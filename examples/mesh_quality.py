@@ -79,7 +79,6 @@ def markdown(summary: dict) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from dmap.cli.common import register_resolvers
     from dmap.cli.config import compose, pipeline_from_config, require_values, store_configs
     from dmap.evaluate import choose_samples
     from dmap.registry import STAGES
@@ -87,7 +86,6 @@ def main(argv: Sequence[str] | None = None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     overrides = argv[argv.index("--") + 1:] if "--" in argv else []
     args = build_parser().parse_args(argv[:argv.index("--")] if "--" in argv else argv)
-    register_resolvers()
     registry = store_configs()
     cfg = compose("reconstruct", overrides, registry)
     require_values(cfg, list(STAGES))

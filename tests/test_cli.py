@@ -44,6 +44,7 @@ def test_plugins_unknown_stage_one_line(cli_env):
     ("garment_prior.uv_resolution=abc", "wrong type for garment_prior.uv_resolution", 2),
     ("experiment=nope", "Could not find 'experiment/nope'", 2),
     ("input=???", "missing required value input", 2),
+    ("input=builtin://examples/nope.npz", "no plugin provides the asset 'builtin://examples/nope.npz'", 2),
     ("garment_prior=disp garment_prior.weights=???", "missing required value garment_prior.weights", 2),
     ("garment_prior=disp garment_prior.weights=/nonexistent", "no DISP weights at /nonexistent", 1),
     ("pipeline.uv_cell_rule=median", "pipeline.uv_cell_rule is 'median'; use one of mean, linear", 1),

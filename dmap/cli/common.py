@@ -1,4 +1,4 @@
-"""Helpers shared by the console scripts: one-line errors and OmegaConf resolvers."""
+"""Helpers shared by the console scripts: one-line errors."""
 
 from __future__ import annotations
 
@@ -25,17 +25,3 @@ def run_guarded(fn: Callable[[], Any]) -> Any:
         fail(f"file not found: {exc.filename or exc}; check the path", 1)
     except KeyboardInterrupt:
         fail("interrupted", 130)
-
-
-def register_resolvers() -> None:
-    """Register dmap's OmegaConf resolvers (idempotent)."""
-    from omegaconf import OmegaConf
-
-    if not OmegaConf.has_resolver("dmap_examples_dir"):
-        OmegaConf.register_new_resolver("dmap_examples_dir", _examples_dir)
-
-
-def _examples_dir() -> str:
-    from dmap.io import examples_dir
-
-    return str(examples_dir())

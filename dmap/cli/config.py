@@ -67,9 +67,6 @@ def compose(config_name: str, overrides: Sequence[str] = (), registry: Component
     from hydra import initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
 
-    from dmap.cli.common import register_resolvers
-
-    register_resolvers()
     registry = store_configs(registry)
     check_overrides(overrides, registry)
     GlobalHydra.instance().clear()

@@ -16,7 +16,7 @@ import argparse
 import sys
 from typing import Sequence
 
-from dmap.cli.common import register_resolvers, run_guarded
+from dmap.cli.common import run_guarded
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -42,7 +42,6 @@ def main(argv: Sequence[str] | None = None) -> None:
         from dmap.evaluate import choose_samples, evaluate_pipeline, markdown_table, summarise, write_results
         from dmap.registry import STAGES
 
-        register_resolvers()
         registry = store_configs()
         cfg = compose("reconstruct", overrides, registry)
         require_values(cfg, list(STAGES))

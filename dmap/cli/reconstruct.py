@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from dmap.cli.common import fail, register_resolvers, run_guarded
+from dmap.cli.common import fail, run_guarded
 
 CONFIG_NAME = "reconstruct"
 
@@ -45,7 +45,7 @@ def run(cfg: Any) -> Path:
     if out_dir.exists() and any(p for p in out_dir.iterdir() if not p.name.startswith(".") and p.suffix != ".log") \
             and not cfg.overwrite:
         fail(f"output directory {out_dir} is not empty; choose another output_dir or pass overwrite=true", 2)
-    inp = load_input(str(cfg.input))
+    inp = load_input(str(cfg.input), registry)
     pipeline = Pipeline.from_configs(configs, settings, registry)
     result = pipeline.run(inp, log=lambda line: print(line, file=sys.stderr))
     write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False))
@@ -70,7 +70,6 @@ def _remove_empty_run_dir() -> None:
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    register_resolvers()
     if not _is_multirun(argv) and not any(a.startswith("--") for a in argv):
         # Pre-flight: compose with the same overrides so that configuration errors stop us
         # before Hydra creates its run directory.
