@@ -31,6 +31,10 @@ class UnknownComponentError(ConfigError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class PluginError(ConfigError):
+    """A plugin's component does not satisfy its stage's protocol (a missing or incompatible method)."""
+
+
 class ModelFileError(DmapError):
     """A model file (weights, ONNX graph) does not match what the plugin expects."""
 

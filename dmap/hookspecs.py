@@ -1,9 +1,9 @@
-"""pluggy hook specifications of dmap (project name ``"dmap"``).
+"""pluggy hook specifications of dmap (project name :data:`PROJECT`).
 
-A plugin is a module (or object) with functions decorated by :data:`hookimpl`. It is found through
-the ``dmap`` entry-point group: dmap's own built-in plugins are listed there exactly like a third
-party's. Hook implementations must not give their arguments default values (pluggy versions
-differ there).
+A plugin is a module (or object) with functions decorated by :data:`hookimpl` (also importable as
+``from dmap import hookimpl``). It is found through the ``dmap`` entry-point group: dmap's own
+built-in plugins are listed there exactly like a third party's. Hook implementations must not give
+their arguments default values (pluggy versions differ there).
 """
 
 from __future__ import annotations
@@ -16,8 +16,11 @@ if TYPE_CHECKING:
     from dmap.registry import ComponentRegistry
 
 PROJECT = "dmap"
+"""The project's name, written once: pluggy's project, the entry-point group, the distribution that
+ships the built-in plugins, the prefix of the autoload environment variable."""
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
+"""Marks a plugin's hook implementations (``@hookimpl def dmap_register_components(registry): ...``)."""
 
 
 @hookspec

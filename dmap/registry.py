@@ -2,15 +2,18 @@
 
 The core owns a table ``(stage, name) -> Component``. Plugins fill it through the
 ``dmap_register_components`` hook; both dmap's built-in plugins and third-party packages are found
-through the ``dmap`` entry-point group. A third-party entry point that fails to load produces a
-warning naming its distribution, never an exception. Set ``DMAP_DISABLE_PLUGIN_AUTOLOAD=1`` to
-load only the entry points of the ``dmap`` distribution itself (for tests, or to debug a broken
-install).
+through the ``dmap`` entry-point group, and only there (the core names no plugin module). A
+third-party entry point that fails to load produces a warning naming its distribution, never an
+exception. Set ``DMAP_DISABLE_PLUGIN_AUTOLOAD=1`` to load only the entry points of the ``dmap``
+distribution itself (for tests, or to debug a broken install). :meth:`ComponentRegistry.create`
+checks what a factory returns against its stage's protocol, so a plugin whose method is missing or
+takes other arguments fails when it is built, naming the plugin and the method, not mid-run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import os
 import warnings
 from dataclasses import dataclass
@@ -20,24 +23,16 @@ from typing import Any, Callable, Iterable, Iterator
 import pluggy
 
 from dmap import hookspecs
-from dmap.errors import ConfigError, UnknownComponentError
+from dmap.errors import ConfigError, PluginError, UnknownComponentError
 from dmap.interfaces import STAGE_PROTOCOLS
 
-ENTRY_POINT_GROUP = "dmap"
-AUTOLOAD_ENV = "DMAP_DISABLE_PLUGIN_AUTOLOAD"
-DIST_NAME = "dmap"
+ENTRY_POINT_GROUP = hookspecs.PROJECT
+"""Entry-point group in which built-in and third-party plugins are declared."""
+DIST_NAME = hookspecs.PROJECT
+"""Distribution whose entry points are dmap's own plugins (loaded even with autoload off)."""
+AUTOLOAD_ENV = f"{hookspecs.PROJECT.upper()}_DISABLE_PLUGIN_AUTOLOAD"
+"""Environment variable that, set to anything but ``""`` or ``"0"``, turns third-party autoload off."""
 STAGES: tuple[str, ...] = tuple(STAGE_PROTOCOLS)
-
-BUILTIN_PLUGINS: tuple[str, ...] = (
-    "dmap_plugins.oracle",
-    "dmap_plugins.core",
-    "dmap_plugins.assets",
-    "dmap_plugins.disp",
-    "dmap_plugins.baselines",
-    "dmap_plugins.skinning",
-)
-"""Built-in plugin modules. They are registered through the entry-point group; this tuple is the
-fallback for a source tree that is not installed."""
 
 
 @dataclass(frozen=True)
@@ -147,10 +142,99 @@ class ComponentRegistry:
         return len(self._components)
 
     def create(self, stage: str, config: Any) -> Any:
-        """Build the implementation selected by ``config.name`` for ``stage``."""
+        """Build the implementation selected by ``config.name`` for ``stage``.
+
+        Raises:
+            UnknownComponentError: no component of that name.
+            PluginError: the built object lacks a method of the stage's protocol, or one of its
+                methods cannot be called with the protocol's arguments (:func:`check_implementation`).
+        """
         name = config["name"] if isinstance(config, dict) else getattr(config, "name")
         component = self.get(stage, name)
-        return component.factory(config)
+        impl = component.factory(config)
+        check_implementation(stage, impl, f"plugin {component.package}: {stage} {name!r}")
+        return impl
+
+
+def protocol_methods(stage: str) -> dict[str, inspect.Signature]:
+    """The methods a ``stage`` implementation must have, with the protocol's signatures.
+
+    Args:
+        stage: one of :data:`STAGES`.
+
+    Returns:
+        method name -> its signature in :data:`dmap.interfaces.STAGE_PROTOCOLS` (``self`` removed).
+    """
+    proto = STAGE_PROTOCOLS[stage]
+    methods: dict[str, inspect.Signature] = {}
+    for cls in reversed(proto.__mro__):
+        if cls.__module__ in ("builtins", "typing", "typing_extensions"):
+            continue
+        for attr, value in vars(cls).items():
+            if not attr.startswith("_") and inspect.isfunction(value):
+                sig = inspect.signature(value)
+                methods[attr] = sig.replace(parameters=list(sig.parameters.values())[1:])
+    return methods
+
+
+def check_implementation(stage: str, impl: Any, where: str | None = None) -> None:
+    """Check that ``impl`` can serve as ``stage``: every protocol method is there and takes the
+    protocol's arguments.
+
+    A method is compatible when it can be called the way the protocol declares it: with every
+    positional parameter passed by position and every keyword-only one by name, with and without
+    the parameters the protocol gives defaults. Extra parameters of the implementation must have
+    defaults. Methods whose signature Python cannot read (C extensions) are only checked for being
+    callable.
+
+    Args:
+        stage: one of :data:`STAGES`.
+        impl: what the component's factory returned.
+        where: how the message names the component (default: the stage and the class).
+
+    Raises:
+        PluginError: one line naming the component, the method and what is wrong.
+    """
+    where = where or stage
+    cls = type(impl).__name__
+    for method_name, expected in protocol_methods(stage).items():
+        call = f"{method_name}{_call_text(expected)}"
+        method = getattr(impl, method_name, None)
+        if method is None:
+            raise PluginError(f"{where}: {cls} has no method {call}, which the {stage} stage calls; add it "
+                              f"(dmap.interfaces.{STAGE_PROTOCOLS[stage].__name__})")
+        if not callable(method):
+            raise PluginError(f"{where}: {cls}.{method_name} is not callable; the {stage} stage calls {call}")
+        try:
+            actual = inspect.signature(method)
+        except (TypeError, ValueError):
+            continue
+        problem = _call_problem(expected, actual)
+        if problem:
+            raise PluginError(f"{where}: {cls}.{method_name}{actual} cannot be called as {call}: {problem}")
+
+
+def _call_text(sig: inspect.Signature) -> str:
+    """``(a, b, *, c)``: the parameter names of a protocol method, without annotations."""
+    return str(sig.replace(parameters=[p.replace(annotation=p.empty, default=p.empty) for p in sig.parameters.values()],
+                           return_annotation=inspect.Signature.empty))
+
+
+def _call_problem(expected: inspect.Signature, actual: inspect.Signature) -> str | None:
+    """Why ``actual`` does not accept the calls ``expected`` declares, or ``None``."""
+    params = list(expected.parameters.values())
+    calls = [params]
+    required = [p for p in params if p.default is p.empty]
+    if len(required) < len(params):
+        calls.append(required)
+    for used in calls:
+        args = [p.name for p in used if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        kwargs = {p.name: p.name for p in used if p.kind == p.KEYWORD_ONLY}
+        try:
+            actual.bind(*args, **kwargs)
+        except TypeError as exc:
+            return str(exc)
+    return None
 
 
 def _entry_points() -> Iterable[metadata.EntryPoint]:
@@ -176,8 +260,6 @@ def build_plugin_manager(
     Returns:
         The plugin manager and a map from plugin name to the package that provides it.
     """
-    import importlib
-
     if autoload is None:
         autoload = os.environ.get(AUTOLOAD_ENV, "") in ("", "0")
     pm = pluggy.PluginManager(hookspecs.PROJECT)
@@ -204,12 +286,13 @@ def build_plugin_manager(
         pm.register(plugin, name=f"{dist}:{ep.name}")
         packages[f"{dist}:{ep.name}"] = dist
         builtin_found |= is_builtin
-    if not builtin_found:  # running from a source tree that is not installed
-        for module_name in BUILTIN_PLUGINS:
-            module = importlib.import_module(module_name)
-            if not pm.is_registered(module):
-                pm.register(module, name=f"{DIST_NAME}:{module_name}")
-                packages[f"{DIST_NAME}:{module_name}"] = DIST_NAME
+    if not builtin_found:
+        warnings.warn(
+            f"dmap's built-in plugins are not in the {ENTRY_POINT_GROUP!r} entry-point group, so no stage "
+            "has an implementation; install dmap (pip install -e .) to register them",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     for i, plugin in enumerate(extra_plugins):
         if not pm.is_registered(plugin):
             name = getattr(plugin, "__name__", f"extra{i}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dmap.hookspecs import hookimpl
+from dmap import hookimpl
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 SCHEME = "builtin://"

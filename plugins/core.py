@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dmap.hookspecs import hookimpl
+from dmap import hookimpl
 
 
 @dataclass

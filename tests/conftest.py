@@ -15,6 +15,12 @@ REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("ANNY_CACHE_DIR", str(REPO / ".cache" / "anny"))
 os.environ.setdefault("WARP_CACHE_PATH", str(REPO / ".cache" / "warp"))
 
+# A user's third-party plugins never take part, in this process or in the console scripts the tests
+# start (they inherit the environment); a test that wants autoload removes the variable itself.
+from dmap.registry import AUTOLOAD_ENV  # noqa: E402  (after the cache folders are set)
+
+os.environ[AUTOLOAD_ENV] = "1"
+
 
 @pytest.fixture
 def repo() -> Path:
@@ -23,9 +29,8 @@ def repo() -> Path:
 
 @pytest.fixture
 def cli_env(tmp_path) -> dict:
-    """Environment for console-script subprocesses: no third-party autoload unless a test asks."""
+    """Environment for console-script subprocesses (autoload off, as for the whole session)."""
     env = dict(os.environ)
-    env["DMAP_DISABLE_PLUGIN_AUTOLOAD"] = "1"
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     return env
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import types
 import warnings
 from dataclasses import dataclass
@@ -10,8 +12,8 @@ from importlib import metadata
 import pytest
 
 from dmap import registry as reg
-from dmap.errors import ConfigError, UnknownComponentError
-from dmap.hookspecs import hookimpl
+from dmap import hookimpl
+from dmap.errors import ConfigError, PluginError, UnknownComponentError
 from dmap.registry import STAGES, ComponentRegistry, build_registry
 
 
@@ -121,15 +123,92 @@ def test_broken_third_party_warns_with_package(monkeypatch):
 def test_autoload_env_disables_third_party(monkeypatch):
     eps = list(reg._entry_points()) + [_FakeEP("ok", "acme-ok", lambda: _plugin(name="acme"))]
     monkeypatch.setattr(reg, "_entry_points", lambda: eps)
-    monkeypatch.setenv(reg.AUTOLOAD_ENV, "1")
+    assert os.environ.get(reg.AUTOLOAD_ENV) == "1"  # tests/conftest.py, for the whole session
     r = build_registry()
     assert "acme" not in r.names("segmenter")
     assert "oracle" in r.names("segmenter")  # dmap's own entry points still load
+    monkeypatch.delenv(reg.AUTOLOAD_ENV)
+    assert "acme" in build_registry().names("segmenter")
 
 
-def test_builtins_come_through_entry_points():
-    eps = [ep for ep in metadata.entry_points(group="dmap") if ep.dist and ep.dist.metadata["Name"] == "dmap"]
-    assert {ep.value for ep in eps} == set(reg.BUILTIN_PLUGINS)
+def test_builtins_come_through_entry_points(repo):
+    import tomllib
+
+    declared = tomllib.loads((repo / "pyproject.toml").read_text())["project"]["entry-points"][reg.ENTRY_POINT_GROUP]
+    eps = [ep for ep in metadata.entry_points(group=reg.ENTRY_POINT_GROUP)
+           if ep.dist and ep.dist.metadata["Name"] == reg.DIST_NAME]
+    assert {ep.name: ep.value for ep in eps} == declared, "reinstall (pip install -e .) after changing entry points"
+
+
+def test_no_builtins_without_their_entry_points(monkeypatch):
+    # the core names no plugin module: without dmap's entry points nothing is registered, and it says why
+    monkeypatch.setattr(reg, "_entry_points", lambda: [])
+    with pytest.warns(RuntimeWarning, match="built-in plugins are not in the 'dmap' entry-point group"):
+        r = build_registry(autoload=False)
+    assert len(r) == 0
+
+
+def test_project_name_is_written_once():
+    import dmap
+    from dmap import hookspecs
+
+    assert dmap.hookimpl is hookspecs.hookimpl and hookspecs.hookimpl.project_name == hookspecs.PROJECT
+    assert reg.ENTRY_POINT_GROUP == reg.DIST_NAME == hookspecs.PROJECT
+    assert reg.AUTOLOAD_ENV == "DMAP_DISABLE_PLUGIN_AUTOLOAD"
+
+
+class _SegNoMethod:
+    def __init__(self, cfg):
+        pass
+
+
+class _SegWrongArity:
+    def __init__(self, cfg):
+        pass
+
+    def segment(self, image, mask):
+        raise NotImplementedError
+
+
+class _SegAttribute:
+    segment = "not a method"
+
+    def __init__(self, cfg):
+        pass
+
+
+class _SegFlexible:
+    def __init__(self, cfg):
+        pass
+
+    def segment(self, inp, *, scale=1.0):  # an extra parameter with a default is fine
+        raise NotImplementedError
+
+
+@pytest.mark.parametrize("impl,needle", [
+    (_SegNoMethod, "_SegNoMethod has no method segment(inp), which the segmenter stage calls"),
+    (_SegWrongArity, "_SegWrongArity.segment(image, mask) cannot be called as segment(inp): "
+                     "missing a required argument: 'mask'"),
+    (_SegAttribute, "_SegAttribute.segment is not callable"),
+])
+def test_create_checks_the_protocol_methods(impl, needle):
+    r = build_registry(autoload=False, extra_plugins=[_plugin(name="broken")])
+    r._components[("segmenter", "broken")] = dataclasses.replace(r.get("segmenter", "broken"), factory=impl)
+    with pytest.raises(PluginError) as info:
+        r.create("segmenter", _Cfg(name="broken"))
+    message = str(info.value)
+    assert message.startswith("plugin fake_plugin_broken: segmenter 'broken': ") and needle in message, message
+    assert "\n" not in message
+
+
+def test_create_accepts_compatible_signatures():
+    r = ComponentRegistry()
+    r.add("segmenter", "flexible", _SegFlexible, _Cfg)
+    assert isinstance(r.create("segmenter", _Cfg(name="flexible")), _SegFlexible)
+    for stage in STAGES:  # the protocols' own methods pass their own check
+        proto = reg.STAGE_PROTOCOLS[stage]
+        reg.check_implementation(stage, type("Impl", (proto,), {})())
+
 
 
 def test_misspelt_hook_is_caught():

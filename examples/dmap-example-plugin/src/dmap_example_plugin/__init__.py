@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from dmap.hookspecs import hookimpl
+from dmap import hookimpl
 
 
 @dataclass
