@@ -10,7 +10,7 @@ from omegaconf import OmegaConf
 from dmap.cli.config import compose, component_config, store_configs
 from dmap.errors import ConfigError
 from dmap.pipeline import Pipeline, PipelineSettings
-from dmap.registry import STAGES, build_registry
+from dmap.registry import STAGES, build_registry, resolve_asset
 
 REGISTRY = build_registry(autoload=False)
 store_configs(REGISTRY)
@@ -24,23 +24,31 @@ def _build(cfg):
     return Pipeline.from_configs(configs, settings, REGISTRY)
 
 
+WITHOUT_SHIPPED_WEIGHTS: set[tuple[str, str]] = set()
+"""(stage, name) of the options whose default weights are not shipped: each must fail to build with a
+one-line ModelFileError that says what to train or give; every other option must build."""
+
+
 @pytest.mark.parametrize("stage,name", OPTIONS)
 def test_every_option_composes_and_builds(stage, name):
+    from dmap.errors import ModelFileError
+
     component = REGISTRY.get(stage, name)
     overrides = [f"{stage}={name}"]
     # fill required settings (???) with a placeholder so the option composes
-    overrides += [f"{stage}.{f}=placeholder" for f, _, d in component.config_fields() if d == "???"]
+    required = [f for f, _, d in component.config_fields() if d == "???"]
+    overrides += [f"{stage}.{f}=placeholder" for f in required]
     cfg = compose("reconstruct", overrides, REGISTRY)
     assert cfg[stage].name == name
-    if not any(d == "???" for _, _, d in component.config_fields()):
-        from dmap.errors import ModelFileError
-
-        try:
-            pipeline = _build(cfg)
-        except ModelFileError as exc:  # a network stage whose weights are not shipped (yet)
-            assert "\n" not in str(exc) and ("train" in str(exc) or "weights" in str(exc)), exc
-            return
-        assert set(pipeline.stages) == set(STAGES)
+    if required:
+        return  # it cannot be built without a real value; composing it is what is checked here
+    if (stage, name) in WITHOUT_SHIPPED_WEIGHTS:
+        with pytest.raises(ModelFileError) as info:
+            _build(cfg)
+        assert "\n" not in str(info.value) and ("train" in str(info.value) or "weights" in str(info.value))
+        return
+    pipeline = _build(cfg)
+    assert set(pipeline.stages) == set(STAGES) and pipeline.stages[stage] is not None
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
@@ -49,14 +57,24 @@ def test_every_experiment_composes_and_builds(experiment):
     _build(cfg)
 
 
+REPEATS_ALLOWED = {"no_refine": {"body_refiner", "garment_refiner"}}
+"""Stage selections an overlay may repeat from the defaults: the no-refinement ablation names its
+pass-through refiners so that it stays the ablation whatever the defaults select."""
+
+
 def test_experiments_hold_only_differences(repo):
     # an overlay repeats nothing of the primary config: no stage selection equal to the default
     base = compose("reconstruct", [], REGISTRY)
     for experiment in EXPERIMENTS:
         text = (repo / "conf" / "experiment" / f"{experiment}.yaml").read_text()
         assert text.startswith("# @package _global_")
-        for stage in STAGES:
-            assert f"override /{stage}: {base[stage].name}\n" not in text or experiment == "no_refine"
+        repeated = {stage for stage in STAGES if f"override /{stage}: {base[stage].name}\n" in text}
+        assert repeated <= REPEATS_ALLOWED.get(experiment, set()), (experiment, repeated)
+
+
+def test_no_refine_is_the_ablation_without_refinement():
+    cfg = compose("reconstruct", ["experiment=no_refine"], REGISTRY)
+    assert cfg.body_refiner.name == cfg.garment_refiner.name == "none"
 
 
 def test_expected_experiments_exist():
@@ -80,5 +98,8 @@ def test_bad_overrides_fail_in_one_line(override, needle):
 def test_paths_do_not_depend_on_cwd(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = compose("reconstruct", [], REGISTRY)
-    assert Path(cfg.paths.examples_dir).is_absolute()
-    assert Path(cfg.input).parent == Path(cfg.paths.examples_dir)
+    assert Path(cfg.paths.cache_dir).is_absolute()
+    # the default input is the shipped example, an asset the built-in plugins resolve
+    assert cfg.input == "builtin://examples/synthetic_skirt.npz"
+    example = Path(resolve_asset(cfg.input, REGISTRY))
+    assert example.is_absolute() and example.is_file()

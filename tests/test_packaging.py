@@ -19,7 +19,18 @@ def test_every_package_folder_is_listed():
     listed = set(cfg["packages"])
     found = {".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "dmap").rglob("__init__.py")}
     assert found <= listed, f"add to pyproject packages: {sorted(found - listed)}"
+    gone = {p for p in listed if p.startswith("dmap.") and p not in found}
+    assert not gone, f"remove from pyproject packages: {sorted(gone)}"
     assert cfg["package-dir"] == {"dmap": "dmap", "dmap_plugins": "plugins", "dmap_conf": "conf"}
+
+
+def test_no_empty_packages():
+    # a package folder holds code: a module besides its __init__.py, or an __init__.py with content
+    for init in (REPO / "dmap").rglob("__init__.py"):
+        folder = init.parent
+        modules = [p for p in folder.iterdir() if p.suffix == ".py" and p.name != "__init__.py"]
+        subpackages = [p for p in folder.iterdir() if (p / "__init__.py").is_file()]
+        assert modules or subpackages or init.read_text().strip(), f"{folder.relative_to(REPO)} is an empty package"
 
 
 def test_torch_requirement_admits_the_cpu_build():
@@ -69,7 +80,9 @@ def test_configs_compose_from_the_installed_wheel(wheel, tmp_path):
     code = (f"import sys; sys.path.insert(0, {str(site)!r}); import dmap, dmap_conf;"
             f"assert dmap.__file__.startswith({str(site)!r}), dmap.__file__;"
             "from dmap.cli.config import compose; cfg = compose('reconstruct', ['experiment=no_refine']);"
-            "import os; assert os.path.isfile(cfg.input), cfg.input; print(cfg.garment_refiner.name)")
+            "from dmap.registry import resolve_asset; example = resolve_asset(cfg.input);"
+            f"import os; assert os.path.isfile(example) and example.startswith({str(site)!r}), example;"
+            "print(cfg.garment_refiner.name)")
     env = {"DMAP_DISABLE_PLUGIN_AUTOLOAD": "1", "PATH": "/usr/bin:/bin"}
     out = subprocess.run([sys.executable, "-I", "-c", code], cwd=tmp_path, env=env, capture_output=True,
                          text=True, timeout=120)
