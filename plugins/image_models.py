@@ -1,7 +1,8 @@
-"""The learned back-normal and mapping models (paper Sec. 4.1, 4.2) run by torch.
+"""The learned back-normal and mapping models (paper Sec. 4.1, 4.2), run by torch or onnxruntime.
 
-A thin adapter: the config, a factory that loads a checkpoint folder (``config.json`` +
-``model.safetensors``, nothing unpickled), and the registration. The prediction itself is
+Thin adapters: the configs, factories that load a checkpoint folder (``config.json`` +
+``model.safetensors``, nothing unpickled) or an ONNX file checked against its contract
+(``docs/onnx.md``), and the registration. The prediction itself is
 :mod:`dmap.mapping.predict`; the channel layouts are :mod:`dmap.mapping.conditions`.
 """
 
@@ -47,6 +48,45 @@ class MappingTorchConfig:
     threads: int = 0
 
 
+@dataclass
+class BackNormalOnnxConfig:
+    """Back normals from an ONNX model that meets the back-normal contract (docs/onnx.md).
+
+    Attributes:
+        model_path: the ``.onnx`` file (an asset URI or a path).
+        sampling: DDIM settings when the model is a diffusion model (it has inputs ``x_t`` and ``t``).
+        threads: onnxruntime intra-op threads (0 = its default).
+    """
+
+    name: str = "onnx"
+    model_path: str = DEFAULT_BUNDLE + "/back_normals.onnx"
+    sampling: SamplingSettings = field(default_factory=SamplingSettings)
+    threads: int = 0
+
+
+@dataclass
+class MappingOnnxConfig:
+    """Pattern coordinates and garment depth from an ONNX model that meets the mapping contract.
+
+    Attributes:
+        model_path: the ``.onnx`` file (an asset URI or a path).
+        inference: body order and DDIM settings.
+        threads: onnxruntime intra-op threads (0 = its default).
+    """
+
+    name: str = "onnx"
+    model_path: str = DEFAULT_BUNDLE + "/mapping.onnx"
+    inference: MappingSettings = field(default_factory=MappingSettings)
+    threads: int = 0
+
+
+def _onnx(path: str, stage: str, cond_channels: int, out_channels: int, threads: int):
+    from dmap.mapping.checkpoint import resolve_weights
+    from dmap.mapping.onnx_network import OnnxImageNetwork
+
+    return OnnxImageNetwork(resolve_weights(path), stage, cond_channels, out_channels, threads)
+
+
 def _load(weights: str, stage: str, cond_channels: int, out_channels: int, threads: int):
     import torch
 
@@ -57,12 +97,14 @@ def _load(weights: str, stage: str, cond_channels: int, out_channels: int, threa
     return load_image_network(weights, stage, cond_channels, out_channels)
 
 
-class TorchBackNormalModel:
-    def __init__(self, cfg: BackNormalTorchConfig) -> None:
+class BackNormalModel:
+    """N_B from an :class:`~dmap.mapping.predict.ImageNetwork` (torch or ONNX)."""
+
+    def __init__(self, cfg: BackNormalTorchConfig | BackNormalOnnxConfig) -> None:
         from dmap.mapping import conditions as C
 
-        self.net = _load(cfg.weights, "back_normal_model", C.BACK_NORMAL_COND_CHANNELS,
-                         C.BACK_NORMAL_TARGET_CHANNELS, cfg.threads)
+        args = ("back_normal_model", C.BACK_NORMAL_COND_CHANNELS, C.BACK_NORMAL_TARGET_CHANNELS, cfg.threads)
+        self.net = _onnx(cfg.model_path, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
         self.sampling = cfg.sampling
 
     def predict(self, normals, body, category):
@@ -71,12 +113,14 @@ class TorchBackNormalModel:
         return predict_back_normals(self.net, normals, body, category, self.sampling)
 
 
-class TorchMappingModel:
-    def __init__(self, cfg: MappingTorchConfig) -> None:
+class MappingModel:
+    """C and D^g from an :class:`~dmap.mapping.predict.ImageNetwork` (torch or ONNX)."""
+
+    def __init__(self, cfg: MappingTorchConfig | MappingOnnxConfig) -> None:
         from dmap.mapping import conditions as C
 
-        self.net = _load(cfg.weights, "mapping_model", C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS,
-                         cfg.threads)
+        args = ("mapping_model", C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS, cfg.threads)
+        self.net = _onnx(cfg.model_path, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
         self.settings = cfg.inference
 
     def predict(self, normals, body, category):
@@ -87,7 +131,11 @@ class TorchMappingModel:
 
 @hookimpl
 def dmap_register_components(registry):
-    registry.add("back_normal_model", "torch", TorchBackNormalModel, BackNormalTorchConfig,
+    registry.add("back_normal_model", "torch", BackNormalModel, BackNormalTorchConfig,
                  "trained network (regression or diffusion), torch")
-    registry.add("mapping_model", "torch", TorchMappingModel, MappingTorchConfig,
+    registry.add("back_normal_model", "onnx", BackNormalModel, BackNormalOnnxConfig,
+                 "ONNX network meeting the back-normal contract (docs/onnx.md), onnxruntime")
+    registry.add("mapping_model", "torch", MappingModel, MappingTorchConfig,
                  "trained network (regression or diffusion), torch")
+    registry.add("mapping_model", "onnx", MappingModel, MappingOnnxConfig,
+                 "ONNX network meeting the mapping contract (docs/onnx.md), onnxruntime")
