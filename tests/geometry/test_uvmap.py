@@ -1,7 +1,5 @@
 """Tests of dmap.geometry.uvmap (conventions.md: UV position maps)."""
 
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -79,13 +77,10 @@ def test_rasterize_degenerate_faces_skipped():
 
 
 @pytest.mark.parametrize("R", [64, 128])
-def test_rasterize_speed_2k_faces(R):
+def test_rasterize_2k_faces_reproduces_an_affine_map(R):
+    # its speed is measured by benchmarks/render_speed.py (docs/benchmarks.md), not asserted here
     panel_uv, side, faces, pos = grid_panels(22)  # 1,936 faces
-    rasterize_uv_map(panel_uv, side, faces, pos, R)
-    t = time.perf_counter()
     uv_map, mask = rasterize_uv_map(panel_uv, side, faces, pos, R)
-    elapsed = time.perf_counter() - t
-    assert elapsed < 0.2, f"{elapsed:.3f}s"  # ~10 ms here; loose bound for shared cores
     # an affine embedding is reproduced exactly on a fine triangulation
     u, v = cell_centers(R)
     UU, VV = np.meshgrid(u, v)

@@ -1,7 +1,6 @@
 """Tests of dmap.render (ray casting, observation images, shading)."""
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -181,16 +180,3 @@ def test_keypoints_and_shading():
     flat = render_observations(cam, gv, gf, fuv, fs, appearance=app).shaded_rgb
     colours = np.unique(np.round(flat[:, obs.garment_mask[0]], 4), axis=1)
     assert colours.shape[1] == 2  # two stripe colours, no shading with ambient 1
-
-
-def test_render_speed():
-    v, f, fuv, fs = sphere(0.3, subdivisions=4)
-    bv, bf, parts = _body_sphere()
-    timings = {}
-    for res in (128, 256):
-        cam = OrthographicCamera(height=res, width=res, extent=1.0, center=(0, 1.0), z_front=1.5, z_back=-1.5)
-        render_observations(cam, v, f, fuv, fs, bv, bf, parts, shade=False)
-        t = time.perf_counter()
-        render_observations(cam, v, f, fuv, fs, bv, bf, parts, shade=True, rng=0)
-        timings[res] = time.perf_counter() - t
-    assert timings[256] < 2.0, timings  # ~0.2 s here on a shared core
