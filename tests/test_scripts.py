@@ -90,7 +90,10 @@ def test_mesh_quality_study(bundle, tmp_path):
         # The synthetic garments are clean meshes: one piece, manifold, consistently wound.
         assert truth["components"] == 1 and truth["nonmanifold_edges"] == 0 and truth["misoriented_edges"] == 0
         assert truth["sliver_faces"] == 0 and truth["min_angle_deg"] > 5
-        assert rec["faces"] > 0 and rec["components"] >= 1 and 0 <= rec["min_angle_deg"] <= 60
+        assert rec["faces"] > 0 and rec["components"] >= 1
+        # the ISP meshing drops collapsed triangles: slivers may remain, degenerate faces may not
+        assert rec["degenerate_faces"] == 0 and rec["min_angle_deg"] > 0, rec
+        assert (rec["sliver_faces"] > 0) == (rec["min_angle_deg"] < 5.0) and rec["min_angle_deg"] <= rec["min_angle_p1_deg"]
 
 
 def test_uv_cell_rule_study(tmp_path):

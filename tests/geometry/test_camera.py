@@ -156,5 +156,6 @@ def test_camera_module_does_not_import_torch():
         "m.OrthographicCamera(4, 4, 1.0).pixel_rays('front')\n"
         "assert 'torch' not in sys.modules\n"
     )
-    assert importlib.util.find_spec("numpy") is not None
+    # torch is installed here, so "not imported" below says something about camera.py
+    assert importlib.util.find_spec("torch") is not None
     subprocess.run([sys.executable, "-c", code], check=True)
