@@ -26,5 +26,6 @@ seed: 0
 
 hydra:
   job:
+    name: reconstruct  # the log file's name (reconstruct.log)
     chdir: false
   output_subdir: null

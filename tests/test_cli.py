@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
-import time
+from pathlib import Path
 
 import pytest
 
@@ -119,10 +120,87 @@ def test_third_party_plugin_listed_and_selectable(example_plugin_site, cli_env, 
 
 
 def test_sweep_writes_one_result_per_job(tmp_path, cli_env):
+    # two cheap configurations that differ: the oracle prior, U~ read by each cell rule
+    import numpy as np
+
     sweep = tmp_path / "sweep"
-    out = run([script("dmap-reconstruct"), "-m", "experiment=full,no_refine", f"hydra.sweep.dir={sweep}"],
+    out = run([script("dmap-reconstruct"), "-m", "garment_prior=oracle", "pipeline.uv_cell_rule=mean,linear",
+               f"hydra.sweep.dir={sweep}"], cli_env, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    for job, rule in (("0", "mean"), ("1", "linear")):
+        assert (sweep / job / "summary.json").is_file()
+        assert f"uv_cell_rule: {rule}" in (sweep / job / "config.yaml").read_text()
+    assert (sweep / "multirun.yaml").is_file()
+    partial = [np.load(sweep / job / "maps.npz")["partial_uv"] for job in ("0", "1")]
+    assert partial[0].shape == partial[1].shape and not np.array_equal(*partial)  # two configs, two results
+
+
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
+
+
+def test_evaluate_takes_hydra_overrides(tmp_path, cli_env):
+    out_dir = tmp_path / "results"
+    out = run([script("dmap-evaluate"), f"data={FIXTURE}", "split=all", "categories=[skirt]", "garment_prior=oracle",
+               "pipeline.uv_cell_rule=linear", f"output_dir={out_dir}", f"hydra.run.dir={tmp_path / 'run'}"],
               cli_env, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    for job in ("0", "1"):
-        assert (sweep / job / "summary.json").is_file()
-    assert (sweep / "multirun.yaml").is_file()
+    saved = json.loads((out_dir / "results.json").read_text())
+    assert [s["category"] for s in saved["samples"]] == ["skirt"]
+    assert saved["config"]["overrides"] == ["garment_prior=oracle", "pipeline.uv_cell_rule=linear"]
+    assert saved["config"]["stages"]["garment_prior"] == "oracle" and saved["config"]["split"] == "all"
+    assert saved["config"]["stages"]["pipeline"]["uv_cell_rule"] == "linear"
+    assert saved["summary"]["skirt"]["iou"] > 0.99  # the oracle prior reproduces the garment
+    assert "| skirt | 1 |" in (out_dir / "results.md").read_text() and "| skirt | 1 |" in out.stdout
+
+
+def test_evaluate_keeps_its_earlier_command_line(tmp_path, cli_env):
+    out_dir = tmp_path / "results"
+    title = "Oracle (the prior's upper bound), skirt = shirt"
+    out = run([script("dmap-evaluate"), "--data", str(FIXTURE), "--split", "all", "--per-category", "1",
+               "--categories", "shirt", "--out", str(out_dir), "--title", title, "--", "garment_prior=oracle"],
+              cli_env, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    saved = json.loads((out_dir / "results.json").read_text())
+    assert saved["title"] == title and saved["config"]["overrides"] == ["garment_prior=oracle"]
+    assert [s["category"] for s in saved["samples"]] == ["shirt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # Hydra's log went with the results
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["split=all"], "missing required value data"),
+    ([f"data={FIXTURE}", "split=dev"], "split is 'dev'; use one of train, val, test, all"),
+    ([f"data={FIXTURE}", "garment_prior=nope"], "unknown garment_prior 'nope'"),
+])
+def test_evaluate_bad_settings_one_line_no_output(tmp_path, cli_env, args, needle):
+    out = run([script("dmap-evaluate"), *args, f"output_dir={tmp_path / 'out'}"], cli_env, cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dmap: error:") and needle in lines[0], out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_synth_resumes_an_existing_dataset(tmp_path, cli_env):
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(FIXTURE, data)
+    before = {p: p.read_bytes() for p in data.rglob("*.npz")}
+    out = run([script("dmap-synth"), f"out_dir={data}", "categories=[skirt,shirt]", "count=1"], cli_env, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "'generated': 0" in out.stdout and "'skipped_existing': 2" in out.stdout and "'failed': 0" in out.stdout
+    assert {p: p.read_bytes() for p in data.rglob("*.npz")} == before  # the samples are kept as they are
+    assert json.loads((data / "synth_config.json").read_text())["categories"] == ["skirt", "shirt"]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["count=-1"], "synth.count = -1 is invalid; it must be >= 0"),
+    (["categories=[hat]"], "unknown category 'hat'"),
+    (["--fixture"], "usage: dmap-synth --fixture <folder>"),
+])
+def test_synth_bad_settings_one_line_no_output(tmp_path, cli_env, args, needle):
+    out = run([script("dmap-synth"), *args, f"out_dir={tmp_path / 'data'}"] if args[0] != "--fixture"
+              else [script("dmap-synth"), *args], cli_env, cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dmap: error:") and needle in lines[0], out.stderr
+    assert list(tmp_path.iterdir()) == []

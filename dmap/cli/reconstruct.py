@@ -18,13 +18,9 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from dmap.cli.common import fail, run_guarded
+from dmap.cli.common import fail, run_hydra_job
 
 CONFIG_NAME = "reconstruct"
-
-
-def _is_multirun(argv: Sequence[str]) -> bool:
-    return any(a in ("-m", "--multirun") for a in argv)
 
 
 def run(cfg: Any) -> Path:
@@ -53,51 +49,13 @@ def run(cfg: Any) -> Path:
     return out_dir
 
 
-def _remove_empty_run_dir() -> None:
-    """After a failure, remove Hydra's run directory if it holds nothing but its log file."""
-    import shutil
-
-    from hydra.core.hydra_config import HydraConfig
-
-    try:
-        run_dir = Path(HydraConfig.get().runtime.output_dir)
-    except Exception:
-        return
-    if run_dir.is_dir() and all(p.suffix == ".log" for p in run_dir.iterdir()):
-        shutil.rmtree(run_dir, ignore_errors=True)
-
-
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not _is_multirun(argv) and not any(a.startswith("--") for a in argv):
-        # Pre-flight: compose with the same overrides so that configuration errors stop us
-        # before Hydra creates its run directory.
-        from dmap.cli.config import compose, require_values
-        from dmap.registry import STAGES
+    from dmap.cli.config import require_values
+    from dmap.registry import STAGES
 
-        def preflight() -> None:
-            cfg = compose(CONFIG_NAME, argv)
-            require_values(cfg, ["input", *STAGES])
-
-        run_guarded(preflight)
-
-    import hydra
-
-    from dmap.cli.config import CONFIG_MODULE, store_configs
-
-    run_guarded(store_configs)
-
-    @hydra.main(version_base="1.3", config_path=f"pkg://{CONFIG_MODULE}", config_name=CONFIG_NAME)
-    def _task(cfg: Any) -> None:
-        try:
-            run_guarded(lambda: run(cfg))
-        except BaseException:
-            _remove_empty_run_dir()
-            raise
-
-    sys.argv = [sys.argv[0], *argv]
-    _task()
+    run_hydra_job(CONFIG_NAME, sys.argv[1:] if argv is None else argv, run,
+                  check=lambda cfg: require_values(cfg, ["input", *STAGES]))
 
 
 if __name__ == "__main__":
