@@ -13,8 +13,10 @@ import time
 
 import torch
 
-from dmap.diffusion.guidance import DISPGuidance, UVNormaliser
+from dmap.diffusion.guidance import DISPGuidance
+from dmap.diffusion.normaliser import UVNormaliser
 from dmap.diffusion.schedule import NoiseSchedule
+from dmap.diffusion.settings import GuidanceConfig
 from dmap.diffusion.unet import DenoiserModel, UNetConfig
 
 
@@ -53,7 +55,8 @@ def main() -> None:
 
     rows = [("UNet forward", _time(forward, args.repeats))]
     for mode in ("jacobian_free", "exact"):
-        guidance = DISPGuidance(partial, observed, panel, 0, UVNormaliser(), rho=1.0, mode=mode)
+        guidance = DISPGuidance(partial, observed, panel, 0, UVNormaliser(),
+                                GuidanceConfig(mode=mode, rho=1.0, rho_schedule="constant"))
 
         def step() -> None:
             xt = x.clone().requires_grad_(mode == "exact")

@@ -16,10 +16,14 @@ import time
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping
 
-from dmap.errors import InputError
+from dmap.errors import ConfigError, InputError
 from dmap.interfaces import STAGE_PROTOCOLS
 from dmap.registry import STAGES, ComponentRegistry, default_registry
 from dmap.types import ImageInput, Observations, PartialUVMap, Reconstruction
+
+
+DEFAULT_UV_RESOLUTION = 64
+"""R of the UV maps when neither the pipeline settings nor the garment prior name one."""
 
 
 @dataclass
@@ -27,7 +31,10 @@ class PipelineSettings:
     """Settings of the core (non-plugin) steps.
 
     Attributes:
-        uv_resolution: R, the resolution of the UV position maps (front and back panels).
+        uv_resolution: R, the resolution of the UV position maps (front and back panels). 0 (the
+            default): the garment prior's, when it declares one (a prior with weights declares the
+            resolution of its bundle, ``uv_resolution``), else :data:`DEFAULT_UV_RESOLUTION`. A value
+            that disagrees with the prior's is refused when the pipeline is built.
         use_back_view: assemble U~ from the back mapping too (the paper's default); ``False`` is
             the front-only ablation.
         uv_cell_rule: how a cell of U~ is valued from its pixels: ``"mean"`` (the mean of its own
@@ -40,7 +47,7 @@ class PipelineSettings:
             noisier, estimated mappings, which may want more still.
     """
 
-    uv_resolution: int = 64
+    uv_resolution: int = 0
     use_back_view: bool = True
     uv_cell_rule: str = "mean"
     uv_cell_sigma: float = 0.35
@@ -48,8 +55,9 @@ class PipelineSettings:
     def __post_init__(self) -> None:
         from dmap.geometry.backproject import CELL_RULES
 
-        if self.uv_resolution < 8 or self.uv_resolution > 1024:
-            raise InputError(f"pipeline.uv_resolution is {self.uv_resolution}; use a value in [8, 1024]")
+        if self.uv_resolution != 0 and not 8 <= self.uv_resolution <= 1024:
+            raise InputError(f"pipeline.uv_resolution is {self.uv_resolution}; use a value in [8, 1024] "
+                             "(or 0: the garment prior's)")
         if self.uv_cell_rule not in CELL_RULES:
             raise InputError(f"pipeline.uv_cell_rule is {self.uv_cell_rule!r}; use one of {', '.join(CELL_RULES)}")
         if not self.uv_cell_sigma > 0:
@@ -77,7 +85,7 @@ class Pipeline:
                     f"{stage} implementation {type(impl).__name__} does not satisfy {proto.__name__}"
                 )
         self.stages = dict(stages)
-        self.settings = settings or PipelineSettings()
+        self.settings = _with_uv_resolution(settings or PipelineSettings(), self.stages["garment_prior"])
 
     @classmethod
     def from_configs(
@@ -159,6 +167,21 @@ class Pipeline:
         if self.settings.use_back_view:
             silhouettes["back"] = np.asarray(mapping.mask_back, bool)
         return PartialUVMap(positions, mask, camera, silhouettes)
+
+
+def _with_uv_resolution(settings: PipelineSettings, prior: Any) -> PipelineSettings:
+    """``settings`` with the UV resolution the garment prior declares (``prior.uv_resolution``).
+
+    Raises:
+        ConfigError: ``settings.uv_resolution`` is set and differs from the prior's.
+    """
+    declared = getattr(prior, "uv_resolution", None)
+    if declared is None:
+        return settings if settings.uv_resolution else replace(settings, uv_resolution=DEFAULT_UV_RESOLUTION)
+    if settings.uv_resolution not in (0, int(declared)):
+        raise ConfigError(f"pipeline.uv_resolution={settings.uv_resolution} but the garment prior's weights are "
+                          f"for R={int(declared)}; leave pipeline.uv_resolution unset or set it to {int(declared)}")
+    return replace(settings, uv_resolution=int(declared))
 
 
 def _check_finite_vertices(vertices: Any) -> None:

@@ -25,8 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 NOTES_HEADING = "## Reading these numbers"  # from here on docs/results.md is written by hand
 
-NO_CARVING = ["garment_prior.carve_distance=0", "garment_prior.hinge_margin=0",  # disp_from_skinned before carving
-              "garment_prior.carve_cut=0"]
+NO_CARVING = ["garment_prior.carving.distance=0", "garment_prior.latent_fit.hinge_margin=0",  # before carving
+              "garment_prior.carving.cut=0"]
 
 CONFIGS = [
     ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
@@ -48,24 +48,24 @@ CONFIGS = [
     ("DISP prior from noise with the free-space term (experiment=disp_free_space), front and back observed",
      ["garment_prior=disp", "experiment=disp_free_space"]),
     ("DISP prior from noise with the free-space term, back half removed",
-     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.silhouette_weight=2"]),
+     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.guidance.silhouette_weight=2"]),
     ("DISP prior started from the nearest fill (experiment=disp_from_nearest), front and back observed",
      ["garment_prior=disp", "experiment=disp_from_nearest"]),
     ("DISP prior started from the nearest fill, back half removed",
-     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=nearest_fill",
-      "garment_prior.strength=0.3", "garment_prior.keep_observed=true"]),
+     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start.kind=nearest_fill",
+      "garment_prior.start.strength=0.3", "garment_prior.keep_observed=true"]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term (experiment=disp_from_skinned), front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned"]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
-     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start=skinned_rest",
-      "garment_prior.strength=0.05", "garment_prior.keep_observed=true", "garment_prior.silhouette_weight=2",
-      "garment_prior.grid_resolution=128"]),
+     ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start.kind=skinned_rest",
+      "garment_prior.start.strength=0.05", "garment_prior.keep_observed=true",
+      "garment_prior.guidance.silhouette_weight=2", "garment_prior.grid_resolution=128"]),
     ("A retrained ISP (checkpoints/disp-v5: the ISP on 946 samples and 1,024 pattern-only garments, with the disp-v4 prior): DISP prior started from the skinned ISP rest garment, with the free-space term, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.weights=checkpoints/disp-v5"]),
     ("Without occlusion by the body (garment_prior.free_space_occlusion=false): DISP prior started from the skinned ISP rest garment, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.free_space_occlusion=false"]),
     ("Without the silhouette cut (carving and hinge margin only): DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.carve_cut=0"]),
+     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.carving.cut=0"]),
     ("Without silhouette carving, cut and hinge margin: DISP prior started from the skinned ISP rest garment, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", *NO_CARVING]),
     ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128), without carving, cut and margin: DISP prior started from the skinned ISP rest garment, front and back observed",

@@ -16,7 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dmap.errors import ConfigError, InputError
+from dmap._settings import as_choice
+from dmap.disp.settings import RestSource
+from dmap.errors import InputError
 from dmap.hookspecs import hookimpl
 from dmap_plugins.assets import DEFAULT_WEIGHTS
 
@@ -34,9 +36,12 @@ class NearestFillConfig:
     """
 
     name: str = "nearest_fill"
-    rest_from: str = "oracle"
+    rest_from: RestSource = RestSource.oracle
     weights: str = DEFAULT_WEIGHTS
     threads: int = 0
+
+    def __post_init__(self) -> None:
+        self.rest_from = as_choice(RestSource, self.rest_from, "garment_prior.rest_from")
 
 
 def nearest_fill(partial_uv: np.ndarray, partial_mask: np.ndarray, panel_mask: np.ndarray) -> np.ndarray:
@@ -63,13 +68,13 @@ class NearestFillPrior:
     _input = None
 
     def __init__(self, config: NearestFillConfig) -> None:
-        if config.rest_from not in ("oracle", "isp"):
-            raise ConfigError(f"garment_prior.rest_from={config.rest_from!r} is not one of oracle, isp")
         self.isp = None
-        if config.rest_from == "isp":
-            from dmap_plugins.disp import DISPConfig, DISPPrior
+        if config.rest_from == RestSource.isp:
+            from dmap.disp.bundle import load_isp_weights
+            from dmap.disp.prior import set_threads
 
-            self.isp = DISPPrior(DISPConfig(weights=config.weights, threads=int(config.threads), device="cpu"))
+            set_threads(config.threads)
+            self.isp = load_isp_weights(config.weights, "cpu")
 
     def begin(self, inp) -> None:
         self._input = inp
@@ -77,24 +82,32 @@ class NearestFillPrior:
     def fit(self, partial, category, body):
         from dmap.geometry.garment import posed_mesh_from_uv_map
         from dmap.types import PosedGarment, PriorResult
-        from dmap_plugins.oracle import true_rest_garment
 
         if self.isp is not None:
-            rest_garment = self.isp.fit_rest(partial, category, body=body)
-            panel_mask, rest = rest_garment.panel_mask, rest_garment.mesh
+            from dmap.disp.fit import rest_garment as fit_rest_garment
+
+            rest_garment = fit_rest_garment(self.isp, partial, category, body)
         else:
+            from dmap.testing import true_rest_garment
+
             truth = getattr(self._input, "ground_truth", None)
             if truth is None:
                 raise InputError("garment_prior=nearest_fill uses the ground-truth pattern; it needs a synthetic "
                                  "sample (or set garment_prior.rest_from=isp)")
             rest_garment = true_rest_garment(truth, partial.resolution)
-            panel_mask, rest = rest_garment.panel_mask, rest_garment.mesh
+        panel_mask, rest = rest_garment.panel_mask, rest_garment.mesh
         filled = nearest_fill(np.asarray(partial.positions), np.asarray(partial.mask), panel_mask)
         posed = posed_mesh_from_uv_map(rest, filled, panel_mask)
         return PriorResult(rest_garment, PosedGarment(posed, filled, panel_mask))
 
 
+def _make_nearest_fill(config) -> NearestFillPrior:
+    from dmap._settings import nested
+
+    return NearestFillPrior(nested(NearestFillConfig, config))
+
+
 @hookimpl
 def dmap_register_components(registry):
-    registry.add("garment_prior", "nearest_fill", NearestFillPrior, NearestFillConfig,
+    registry.add("garment_prior", "nearest_fill", _make_nearest_fill, NearestFillConfig,
                  "baseline: nearest-neighbour completion of U~ in the true (or ISP-fitted) panel mask")

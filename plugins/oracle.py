@@ -14,6 +14,7 @@ import numpy as np
 
 from dmap.errors import InputError
 from dmap.hookspecs import hookimpl
+from dmap.testing import true_rest_garment
 
 
 @dataclass
@@ -51,23 +52,6 @@ def _truth(obj, stage: str):
             f"for a photo select a real estimator ({stage}=<name>, see dmap-plugins)"
         )
     return truth
-
-
-def true_rest_garment(truth, resolution: int):
-    """The sample's own rest garment as a ``RestGarment`` (test doubles and baselines only).
-
-    Args:
-        truth: a ``SyntheticSample``.
-        resolution: ``R`` of the panel mask.
-
-    Returns:
-        ``RestGarment(z = zeros(1), M = the true panel mask (2, R, R), G_rest = the simulated rest
-        garment)``; no latent code exists for it.
-    """
-    from dmap.types import RestGarment
-
-    _, mask = truth.uv_map(resolution, rest=True)
-    return RestGarment(np.zeros(1, np.float32), np.asarray(mask, bool).copy(), truth.garment_mesh(truth.rest_vertices))
 
 
 class _OracleBase:

@@ -10,8 +10,8 @@ completion adds over skinning.
   (``sample.rest_vertices`` on the topology ``sample.garment``), so the baseline measures the
   deformation alone; it needs a synthetic sample (a synthetic-data baseline, like the oracles).
 * ``rest_from: isp``: G_rest and its pattern from the ISP latent fit of M~ of a DISP bundle, exactly
-  as the ``disp`` prior fits them (``DISPPrior.fit_rest``): the paper's ISP baseline, which needs no
-  ground truth.
+  as the ``disp`` prior fits them with its default settings (``dmap.disp.fit.rest_garment``; only the
+  bundle's ISP is loaded): the paper's ISP baseline, which needs no ground truth.
 
 The garment's skinning weights come from the ``k`` nearest vertices of the A-pose body of the
 estimated shape (hands and head never lend weights, nor the arms to a skirt or trousers), diffused
@@ -25,11 +25,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dmap._settings import as_choice
+from dmap.disp.settings import RestSource
 from dmap.errors import ConfigError, InputError
 from dmap.hookspecs import hookimpl
 from dmap_plugins.assets import DEFAULT_WEIGHTS
 
-REST_SOURCES = ("oracle", "isp")
 
 @dataclass
 class IspSkinningConfig:
@@ -45,11 +46,17 @@ class IspSkinningConfig:
     """
 
     name: str = "isp_skinning"
-    rest_from: str = "oracle"
+    rest_from: RestSource = RestSource.oracle
     k: int = 8
     smoothing: int = 50
     weights: str = DEFAULT_WEIGHTS
     threads: int = 0
+
+    def __post_init__(self) -> None:
+        self.rest_from = as_choice(RestSource, self.rest_from, "garment_prior.rest_from")
+        if int(self.k) < 1 or int(self.smoothing) < 0:
+            raise ConfigError(f"garment_prior: k must be >= 1 and smoothing >= 0, got k={self.k}, "
+                              f"smoothing={self.smoothing}")
 
 
 class IspSkinningPrior:
@@ -57,18 +64,15 @@ class IspSkinningPrior:
     _input = None
 
     def __init__(self, config: IspSkinningConfig) -> None:
-        if config.rest_from not in REST_SOURCES:
-            raise ConfigError(f"garment_prior.rest_from={config.rest_from!r}; choose one of {', '.join(REST_SOURCES)}")
-        if int(config.k) < 1 or int(config.smoothing) < 0:
-            raise ConfigError(f"garment_prior: k must be >= 1 and smoothing >= 0, got k={config.k}, "
-                              f"smoothing={config.smoothing}")
         self.k = int(config.k)
         self.smoothing = int(config.smoothing)
         self.isp = None
-        if config.rest_from == "isp":
-            from dmap_plugins.disp import DISPConfig, DISPPrior
+        if config.rest_from == RestSource.isp:
+            from dmap.disp.bundle import load_isp_weights
+            from dmap.disp.prior import set_threads
 
-            self.isp = DISPPrior(DISPConfig(weights=config.weights, threads=int(config.threads), device="cpu"))
+            set_threads(config.threads)
+            self.isp = load_isp_weights(config.weights, "cpu")
 
     def begin(self, inp) -> None:
         self._input = inp
@@ -89,9 +93,11 @@ class IspSkinningPrior:
             raise InputError(f"garment_prior=isp_skinning needs a body estimate with 'shape' and 'pose' "
                              f"parameters (anny), got {sorted(params)}")
         if self.isp is not None:
-            rest = self.isp.fit_rest(partial, category, body=body)
+            from dmap.disp.fit import rest_garment
+
+            rest = rest_garment(self.isp, partial, category, body)
         else:
-            from dmap_plugins.oracle import true_rest_garment
+            from dmap.testing import true_rest_garment
 
             rest = true_rest_garment(self._truth(), partial.resolution)
         m = rest.mesh
@@ -100,7 +106,13 @@ class IspSkinningPrior:
         return PriorResult(rest, PosedGarment(posed_mesh))
 
 
+def _make_isp_skinning(config) -> IspSkinningPrior:
+    from dmap._settings import nested
+
+    return IspSkinningPrior(nested(IspSkinningConfig, config))
+
+
 @hookimpl
 def dmap_register_components(registry):
-    registry.add("garment_prior", "isp_skinning", IspSkinningPrior, IspSkinningConfig,
+    registry.add("garment_prior", "isp_skinning", _make_isp_skinning, IspSkinningConfig,
                  "baseline (ISP): rest garment deformed by the body's linear-blend skinning")

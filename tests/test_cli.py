@@ -42,7 +42,11 @@ def test_plugins_unknown_stage_one_line(cli_env):
 
 @pytest.mark.parametrize("override,needle,code", [
     ("segmenter=nope", "unknown segmenter 'nope'; registered names: oracle", 2),
-    ("garment_prior.uv_resolution=abc", "wrong type for garment_prior.uv_resolution", 2),
+    ("garment_prior.sampler.num_steps=abc", "wrong type for garment_prior.sampler.num_steps", 2),
+    ("garment_prior.guidance.mode=fast", "unknown garment_prior.guidance.mode: Invalid value 'fast', "
+                                         "expected one of [exact, jacobian_free]", 2),
+    ("garment_prior.sampler.num_steps=0", "garment_prior.sampler.num_steps=0 must be >= 1", 2),
+    ("pipeline.uv_resolution=32", "pipeline.uv_resolution=32 but the garment prior's weights are for R=64", 2),
     ("experiment=nope", "Could not find 'experiment/nope'", 2),
     ("input=???", "missing required value input", 2),
     ("input=builtin://examples/nope.npz", "no plugin provides the asset 'builtin://examples/nope.npz'", 2),

@@ -47,14 +47,14 @@ def build_tiny_bundle(out_dir: Path, work: Path, resolution: int, *, isp_steps: 
     """
     import torch
 
-    from dmap.diffusion.guidance import UVNormaliser
+    from dmap.diffusion.normaliser import UVNormaliser
     from dmap.diffusion.unet import DenoiserModel, UNetConfig, save_denoiser
     from dmap.isp.anchor import rest_anchor_point
     from dmap.isp.networks import ISPConfig
     from dmap.isp.sdf import panels_from_pattern, pattern_label_names
     from dmap.train.isp import ISPGarment, ISPTrainConfig, train_isp
     from dmap.types import CATEGORIES
-    from dmap.weights import write_bundle
+    from dmap.disp.bundle import write_bundle
 
     torch.set_num_threads(1)
     samples = fixture_samples()

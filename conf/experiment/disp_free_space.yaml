@@ -2,6 +2,7 @@
 # Not in the paper: the paper's DISP completion from noise with one more guidance term, the free
 # space seen in the garment masks. Every cell of the panel mask M is pulled back inside the masks
 # of the observed views (dmap.geometry.silhouette.SilhouetteDistance), as the observed cells are
-# pulled to U~ (plugins/disp.py: silhouette_weight). docs/results.md measures it.
+# pulled to U~ (dmap.diffusion.settings.GuidanceConfig: silhouette_weight). docs/results.md measures it.
 garment_prior:
-  silhouette_weight: 2.0
+  guidance:
+    silhouette_weight: 2.0

@@ -5,6 +5,7 @@
 # Measures how much of the prior's value survives when it only has to repair the naive fill
 # (docs/results.md).
 garment_prior:
-  start: nearest_fill
-  strength: 0.3
+  start:
+    kind: nearest_fill
+    strength: 0.3
   keep_observed: true

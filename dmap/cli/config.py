@@ -95,6 +95,8 @@ def one_line_config_error(exc: BaseException) -> str:
             continue
         first = lines[0]
         key = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("full_key:")), "")
+        if "expected one of" in first and key:  # an Enum choice (dmap._settings.Choice)
+            return f"unknown {key}: {first}"
         if "could not be converted" in first or "Invalid value assigned" in first or "Unsupported" in first:
             return f"wrong type for {key or 'an override'}: {first}; give a value of the field's type"
         if type(err).__name__ == "MissingMandatoryValue" or "Missing mandatory value" in first:

@@ -37,7 +37,6 @@ CONFIG_NAME = "train"
 RUN_FILE = "run.json"
 METRICS_FILE = "metrics.json"
 CONFIG_FILE = "train_config.yaml"
-BUNDLE_FORMAT = "dmap.disp-bundle"
 RESIDUAL_MARGIN = 1.5
 """Scale margin of a residual prior's normaliser: the samplers clip ``x0_hat`` to the normaliser's
 range, and the residuals against ISP's fitted G_rest are larger than those against the simulated
@@ -755,39 +754,22 @@ def _run_metrics(run: Path, step: int, log_name: str) -> dict:
 
 def run_bundle(s: TrainSettings, out: Path) -> Path:
     """``task=bundle``: copies the latest ISP and/or prior checkpoints into a weight bundle."""
-    from dmap.weights import open_bundle, write_bundle
+    from dmap.disp.bundle import isp_part, part_from_bundle, prior_part, write_disp_bundle
 
     b = s.bundle
-    files: dict[str, Path] = {}
-    manifest: dict[str, Any] = {"name": b.name, "format": BUNDLE_FORMAT, "version": 1, "contains": [],
-                                "configs": {}, "metrics": {}}
-    data: dict[str, Any] = {}
+    parts = []
     if b.isp_run is not None:
-        from dmap.isp.networks import load_isp
-
         run = Path(b.isp_run)
         info = _bundle_run(run, Task.isp)
         step = _isp_step(run)
         weights, cfg = run / "checkpoint.safetensors", run / "checkpoint.json"
         if step == 0 or not weights.is_file() or not cfg.is_file():
             raise InputError(f"{run} has no ISP checkpoint; train one with dmap-train task=isp out_dir={run}")
-        model = load_isp(weights)
-        files["isp.safetensors"], files["isp.json"] = weights, cfg
-        manifest["contains"].append("isp")
-        isp_cfg = dict(info.get("config", {}).get("isp") or {})
-        isp_cfg["model"] = model.config.to_dict()  # with num_garments filled in
-        manifest["configs"]["isp"] = isp_cfg
-        manifest["metrics"]["isp"] = _run_metrics(run, step, "losses.jsonl")
-        manifest["isp"] = {"weights": "isp.safetensors", "config": "isp.json", "step": step,
-                           "run": _portable(run), "categories": list(model.config.categories),
-                           "conditioning": model.config.conditioning,
-                           "num_garments": model.config.num_garments,
-                           "data_sha256": (info.get("data") or {}).get("sha256")}
-        data["isp"] = info.get("data")
+        parts.append(isp_part(weights, cfg, step=step, run=run, run_config=info.get("config", {}).get("isp"),
+                              metrics=_run_metrics(run, step, "losses.jsonl"), data=info.get("data")))
     elif b.isp_bundle is not None:
-        data["isp"] = _part_from_bundle(b.isp_bundle, "isp", files, manifest)
+        parts.append(part_from_bundle(b.isp_bundle, "isp"))
     if b.prior_run is not None:
-        from dmap.diffusion.unet import load_denoiser
         from dmap.train.diffusion import EMA_FILE
 
         run = Path(b.prior_run)
@@ -796,88 +778,16 @@ def run_bundle(s: TrainSettings, out: Path) -> Path:
         step = _prior_step(run)
         if step == 0 or not (ckpt / "config.json").is_file():
             raise InputError(f"{run} has no prior checkpoint; train one with dmap-train task=prior out_dir={run}")
-        source = EMA_FILE if b.prior_weights == "ema" and (ckpt / EMA_FILE).is_file() else "model.safetensors"
-        try:
-            _, meta = load_denoiser(ckpt, weights_file=source)
-        except (ValueError, FileNotFoundError) as exc:
-            raise ModelFileError(f"{ckpt}: {exc}") from None
-        weights_path = ckpt / source
-        if b.prior_dtype == "float16":
-            weights_path = _half_copy(weights_path, out)
-        files["prior/model.safetensors"], files["prior/config.json"] = weights_path, ckpt / "config.json"
-        manifest["contains"].append("prior")
-        manifest["configs"]["prior"] = info.get("config")
-        manifest["metrics"]["prior"] = _run_metrics(run, step, "loss.jsonl")
-        manifest["prior"] = {"weights": "prior/model.safetensors", "config": "prior/config.json",
-                             "weights_source": "ema" if source == EMA_FILE else "raw", "step": step,
-                             "dtype": b.prior_dtype,
-                             "run": _portable(run),
-                             "normaliser": "prior/config.json: metadata.normaliser (UVNormaliser.to_dict)",
-                             "uv_resolution": meta.get("uv_resolution"),
-                             "schedule": meta.get("schedule"), "objective": meta.get("objective"),
-                             "categories": meta.get("categories"), "layout": meta.get("layout"),
-                             "data_sha256": (info.get("data") or {}).get("sha256")}
-        data["prior"] = info.get("data")
+        ema = b.prior_weights == "ema" and (ckpt / EMA_FILE).is_file()
+        parts.append(prior_part(ckpt, EMA_FILE if ema else "model.safetensors", ema=ema, dtype=b.prior_dtype,
+                                step=step, run=run, run_config=info.get("config"),
+                                metrics=_run_metrics(run, step, "loss.jsonl"), data=info.get("data")))
     elif b.prior_bundle is not None:
-        data["prior"] = _part_from_bundle(b.prior_bundle, "prior", files, manifest)
-    records = [d for d in data.values() if d]
-    manifest["data"] = dict(records[0]) if records else {}
-    if len(records) == 2 and records[0]["sha256"] != records[1]["sha256"]:
-        manifest["data"]["prior"] = records[1]  # the prior's own, different sample list
-    try:
-        write_bundle(out, files, _jsonable(manifest))
-    finally:
-        for tmp in out.parent.glob(f".{out.name}.half-*.safetensors"):
-            tmp.unlink()
-    bundle = open_bundle(out)
-    _log(f"dmap-train: wrote bundle {out} ({', '.join(manifest['contains'])}; "
+        parts.append(part_from_bundle(b.prior_bundle, "prior"))
+    bundle = write_disp_bundle(out, b.name, parts)
+    _log(f"dmap-train: wrote bundle {out} ({', '.join(p.name for p in parts)}; "
          f"{len(bundle.manifest['files'])} files)")
     return out
-
-
-def _part_from_bundle(location: str, part: str, files: dict, manifest: dict) -> Any:
-    """Adds the ``isp`` or ``prior`` of a verified existing bundle to ``files`` and ``manifest``;
-    returns that part's data record."""
-    from dmap.weights import open_bundle
-
-    src = open_bundle(location)
-    m = src.manifest
-    if part not in m.get("contains", []):
-        raise InputError(f"bundle {src.root} holds no {part} (it contains {', '.join(m.get('contains', [])) or 'nothing'}); "
-                         f"give a bundle with one or bundle.{part}_run=<run folder>")
-    names = [n for n in m["files"] if (n.startswith("prior/") if part == "prior" else n.startswith("isp."))]
-    for name in names:
-        files[name] = src.path(name)
-    manifest["contains"].append(part)
-    for key in ("configs", "metrics"):
-        if part in m.get(key, {}):
-            manifest[key][part] = m[key][part]
-    manifest[part] = dict(m.get(part) or {}, from_bundle={"name": m.get("name"), "path": _portable(src.root),
-                                                           "files": {n: m["files"][n] for n in names}})
-    record = dict(m.get("data") or {})
-    own = record.pop("prior", None)  # a bundle keeps the prior's data record here when it differs
-    return own if part == "prior" and own else record
-
-
-def _portable(path: Path) -> str:
-    """``path`` relative to the working directory when it lies inside it (no user paths in a
-    shipped manifest), else absolute."""
-    full = path.resolve()
-    try:
-        return str(full.relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(full)
-
-
-def _half_copy(path: Path, out: Path) -> Path:
-    """A float16 copy of a safetensors file, written beside the bundle folder (removed after)."""
-    from safetensors.torch import load_file, save_file
-
-    tensors = {k: (v.half() if v.is_floating_point() else v) for k, v in load_file(str(path)).items()}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.half-{path.stem}.safetensors"
-    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
-    return tmp
 
 
 def _bundle_run(run: Path, task: Task) -> dict:

@@ -1,36 +1,33 @@
 """Diffusion models of dmap: noise schedules, denoising UNets, samplers and manifold (DPS) guidance.
 
+* :mod:`dmap.diffusion.settings` -- sampler and guidance settings (no torch);
+* :mod:`dmap.diffusion.layout` -- the network layout ``(C, R, 2R)`` of a UV map;
+* :mod:`dmap.diffusion.normaliser` -- UV maps in metres to the prior's normalised space and back;
+* :mod:`dmap.diffusion.guidance` -- the manifold guidance of DISP (Eqs. guided_loss, guidance);
+* :mod:`dmap.diffusion.schedule`, :mod:`~dmap.diffusion.unet`, :mod:`~dmap.diffusion.sampling`.
+
+The guided completion of a partial UV map (DISP's step 3) is :func:`dmap.disp.completion.complete_uv_map`.
+
 Names are imported lazily so that ``import dmap.diffusion`` stays cheap (diffusers is only imported
 when a network or a scheduler is built).
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from dmap._lazy import lazy_exports
 
 _EXPORTS = {
     "UNetConfig": "unet", "build_unet": "unet", "DenoiserModel": "unet",
     "save_denoiser": "unet", "load_denoiser": "unet",
     "ScheduleConfig": "schedule", "NoiseSchedule": "schedule",
-    "SamplerConfig": "sampling", "Guidance": "sampling", "sample": "sampling",
-    "predict_regression": "sampling",
-    "UVNormaliser": "guidance", "DISPGuidance": "guidance", "complete_uv_map": "guidance",
-    "default_rho": "guidance", "uv_to_network_layout": "guidance",
-    "network_to_uv_layout": "guidance", "SENTINEL": "guidance",
+    "SamplerConfig": "settings", "SamplerKind": "settings", "TimestepSpacing": "settings",
+    "GuidanceConfig": "settings", "GuidanceMode": "settings", "RhoSchedule": "settings", "Reduction": "settings",
+    "Guidance": "sampling", "sample": "sampling", "predict_regression": "sampling",
+    "UVNormaliser": "normaliser", "DISPGuidance": "guidance", "default_rho": "guidance",
+    "uv_to_network_layout": "layout", "network_to_uv_layout": "layout", "SENTINEL": "layout",
 }
 
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dmap.diffusion' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"dmap.diffusion.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

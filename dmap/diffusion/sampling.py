@@ -12,44 +12,15 @@ where the guidance callback returns ``rho * grad_{x_t} L`` (see :mod:`dmap.diffu
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Literal, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import torch
 from torch import nn
 
 from dmap.diffusion.schedule import NoiseSchedule
+from dmap.diffusion.settings import SamplerConfig, SamplerKind
 
 __all__ = ["SamplerConfig", "Guidance", "sample", "predict_regression"]
-
-
-@dataclass
-class SamplerConfig:
-    """Reverse-process settings.
-
-    Attributes:
-        kind: ``"ddpm"`` (ancestral sampling) or ``"ddim"``.
-        num_steps: Network evaluations (1000 = every training step for DDPM; 10-100 for DDIM).
-        eta: DDIM stochasticity (0 = deterministic); ignored by DDPM. The authors' code used 0.5.
-        timestep_spacing: diffusers' spacing of the sub-sampled timesteps; ``"trailing"`` starts at
-            ``t = T - 1`` (recommended for few steps), ``"leading"`` is diffusers' default.
-    """
-
-    kind: Literal["ddpm", "ddim"] = "ddim"
-    num_steps: int = 50
-    eta: float = 0.0
-    timestep_spacing: Literal["trailing", "leading", "linspace"] = "trailing"
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("ddpm", "ddim"):
-            raise ValueError(f"SamplerConfig: kind {self.kind!r} not in ['ddim', 'ddpm']")
-        if self.num_steps < 1:
-            raise ValueError("SamplerConfig: num_steps must be >= 1")
-
-    def to_dict(self) -> dict:
-        """JSON-ready dictionary."""
-        return dataclasses.asdict(self)
 
 
 @runtime_checkable
@@ -112,7 +83,7 @@ def sample(
         shape: ``(B, C, H, W)`` of the sample; defaults to ``x_T.shape``, or to
             ``(cond.shape[0], model.config.in_channels, *cond.shape[2:])`` for a conditional model.
         schedule: The training noise schedule (default: 1000 linear steps).
-        sampler: Sampler settings (default: DDIM, 50 steps, eta 0).
+        sampler: Sampler settings (default: :class:`~dmap.diffusion.settings.SamplerConfig`'s).
         cond: Conditions ``(B, Cc, H, W)`` concatenated with ``x_t`` by the model, or ``None``.
         category: Garment category, an int or a ``(B,)`` long tensor, for class-conditioned models.
         guidance: Optional guidance callback (see :class:`Guidance`).
@@ -146,7 +117,7 @@ def sample(
     if cond is not None:
         cond = cond.to(device=device, dtype=dtype)
 
-    scheduler = schedule.make_scheduler(sampler.kind, timestep_spacing=sampler.timestep_spacing)
+    scheduler = schedule.make_scheduler(sampler.kind.value, timestep_spacing=sampler.timestep_spacing.value)
     scheduler.set_timesteps(min(sampler.num_steps, schedule.num_train_timesteps))
     timesteps = scheduler.timesteps.tolist()
     if x_start is not None:
@@ -159,12 +130,12 @@ def sample(
         timesteps = kept
         ab0 = schedule.alpha_bar(timesteps[0]).to(device=device, dtype=dtype)
         x = ab0.sqrt() * x_start.to(device=device, dtype=dtype) + (1 - ab0).sqrt() * x
-    step_kwargs = {"eta": sampler.eta} if sampler.kind == "ddim" else {}
+    step_kwargs = {"eta": sampler.eta} if sampler.kind == SamplerKind.ddim else {}
     with_grad = guidance is not None and guidance.requires_model_grad
     was_training = model.training
     model.eval()
     try:
-        for t in tqdm(timesteps, disable=not progress, desc=f"{sampler.kind} sampling",
+        for t in tqdm(timesteps, disable=not progress, desc=f"{sampler.kind.value} sampling",
                       leave=False):
             x_t, eps = _eval_model(model, x, t, cond, category, with_grad)
             # diffusers draws the step noise on the generator's device: keep it there and move after.

@@ -31,7 +31,7 @@ class ScheduleConfig:
         beta_end: Last beta of the linear schedule.
         clip_sample: Clip the samplers' ``x0_hat`` to ``[-clip_sample_range, clip_sample_range]``
             inside the scheduler step (diffusers' default, which the authors' code kept; the
-            :class:`~dmap.diffusion.guidance.UVNormaliser` fits its scale so that training data lie in
+            :class:`~dmap.diffusion.normaliser.UVNormaliser` fits its scale so that training data lie in
             ``[-1, 1]``). It keeps few-step sampling of a weak model bounded. Guidance always sees the
             unclipped ``x0_hat`` of Eq. loss_uv.
         clip_sample_range: See ``clip_sample``.

@@ -215,7 +215,7 @@ def save_denoiser(model: DenoiserModel, directory: str | Path,
         model: The network.
         directory: Target directory (created).
         metadata: JSON-serialisable extras stored next to the config (e.g. the
-            :class:`~dmap.diffusion.guidance.UVNormaliser`, the noise schedule, the objective).
+            :class:`~dmap.diffusion.normaliser.UVNormaliser`, the noise schedule, the objective).
         state_dict: Weights to write instead of ``model.state_dict()`` (e.g. EMA weights).
 
     Returns:

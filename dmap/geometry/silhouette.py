@@ -6,7 +6,7 @@ world points, the image distance from their projection to the nearest garment pi
 view (0 inside the mask), converted to metres at the point's depth and summed over the views. It
 is differentiable with respect to the points (torch), so the DISP guidance can push completed
 cells that the observations cannot see directly (the sides of a garment, an occluded leg) back
-inside the silhouettes (``dmap.diffusion.guidance.DISPGuidance``, ``silhouette_weight``).
+inside the silhouettes (``dmap.diffusion.guidance.DISPGuidance``, ``garment_prior.guidance.silhouette_weight``).
 
 The distance image is OpenCV's exact Euclidean distance transform (``cv2.distanceTransform``,
 ``DIST_L2``, ``DIST_MASK_PRECISE``) of the background, from pixel centre to the nearest garment

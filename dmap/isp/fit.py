@@ -12,12 +12,12 @@ Dividing both sums by ``|Omega| = 2 R^2`` (the paper writes plain sums) makes th
 of the grid resolution; this equals Eq. (z) with ``lambda_z`` multiplied by ``|Omega|``.
 
 Negative evidence (not in the paper): ``outside_mask`` names cells known to lie outside the panels,
-and each adds ``ReLU(m - s_u)`` to the hinge sum. The DISP plugin's silhouette carving
-(``garment_prior.carve_distance``) finds them where the completed garment has fabric in free space
+and each adds ``ReLU(m - s_u)`` to the hinge sum. DISP's silhouette carving
+(``dmap.disp.fit.carve``, ``garment_prior.carving.distance``) finds them where the completed garment has fabric in free space
 and refits from the first ``z*`` (``init_latent``).
 
-Initialisation (``LatentFitConfig.init``): ``"mean"`` (default) starts from the mean training latent
-(of the category); ``"iou"`` from the candidate (mean or any training latent) whose predicted mask has
+Initialisation (``LatentFitConfig.init``, :mod:`dmap.isp.settings`): ``"mean"`` (default) starts
+from the mean training latent (of the category); ``"iou"`` from the candidate (mean or any training latent) whose predicted mask has
 the highest IoU with ``M~``; ``"objective"`` from the candidate with the lowest ``L(z)``. On the
 4-garment model of ``tests/isp`` with half of each panel removed (top or left half, 150-300
 iterations) the mean and IoU starts ended within 0.01 IoU of each other (mean 0.90 vs IoU 0.89 at
@@ -32,9 +32,9 @@ mapping) the fit converges within 50 Adam iterations at ``lr = 3e-2``: median Io
 panel mask 0.922, against 0.924 for 100 iterations at ``lr = 3e-2`` and for 300 at ``lr = 5e-3``
 (2.8 s, 5.8 s and 16.6 s at one thread). ``lambda_area`` was best at 0.005 (0: 0.819, 0.002: 0.894,
 0.005: 0.922, 0.01: 0.912, 0.02: 0.892, 0.05: 0.712); from the front view alone (M~ then covers
-47% of the true panels, IoU 0.466) it still recovers 0.920. These are the defaults below and of the
-``disp`` plugin. Rerun: ``python benchmarks/disp_prior.py --split val --per-category 2
---ddim-steps 10 --threads 1 --set lambda_area=<value>`` (its latent-fit rows; ``--front-only``).
+47% of the true panels, IoU 0.466) it still recovers 0.920. These are the defaults of
+:class:`~dmap.isp.settings.LatentFitConfig`. Rerun: ``python benchmarks/disp_prior.py --split val --per-category 2
+--ddim-steps 10 --threads 1 --set latent_fit.lambda_area=<value>`` (its latent-fit rows; ``--front-only``).
 """
 
 from __future__ import annotations
@@ -46,32 +46,9 @@ import torch
 
 from dmap.errors import InputError
 from dmap.isp.networks import ISPModel
+from dmap.isp.settings import LatentFitConfig, LatentInit
 
 __all__ = ["LatentFitConfig", "LatentFitResult", "fit_latent_to_mask", "panel_iou"]
-
-
-@dataclass(frozen=True)
-class LatentFitConfig:
-    """Settings of the Eq. (z) latent fit.
-
-    Attributes:
-        lambda_area: weight of the area term (relative to the hinge, both per cell).
-        lambda_z: weight of ``||z||_2``.
-        iterations: Adam iterations.
-        lr: Adam learning rate.
-        init: ``"mean"``, ``"iou"`` or ``"objective"`` (see the module docstring).
-        hinge_margin: ``m``; the hinge pushes observed cells to ``s <= -m``.
-        outside_weight: weight of the outside hinge (``outside_mask`` cells pushed to ``s >= m``)
-            relative to the inside one.
-    """
-
-    lambda_area: float = 0.005
-    lambda_z: float = 1e-3
-    iterations: int = 50
-    lr: float = 3e-2
-    init: str = "mean"
-    hinge_margin: float = 0.0
-    outside_weight: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -102,13 +79,14 @@ def panel_iou(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray) -> flo
 
 
 def _objective(sdf: torch.Tensor, observed: torch.Tensor, z: torch.Tensor,
-               cfg: LatentFitConfig, outside: torch.Tensor | None = None) -> torch.Tensor:
-    """Eq. (z) (plus the outside hinge when ``outside`` is given). sdf, observed, outside
-    ``(..., 2, R, R)``; z ``(..., D)``. Returns ``(...)``."""
+               cfg: LatentFitConfig, outside: torch.Tensor | None = None, outside_weight: float = 1.0
+               ) -> torch.Tensor:
+    """Eq. (z) (plus the outside hinge, weighted by ``outside_weight``, when ``outside`` is given).
+    sdf, observed, outside ``(..., 2, R, R)``; z ``(..., D)``. Returns ``(...)``."""
     n = sdf.shape[-3] * sdf.shape[-2] * sdf.shape[-1]
     hinge = (torch.relu(sdf + cfg.hinge_margin) * observed).flatten(-3).sum(-1)
     if outside is not None:
-        hinge = hinge + cfg.outside_weight * (torch.relu(cfg.hinge_margin - sdf) * outside).flatten(-3).sum(-1)
+        hinge = hinge + outside_weight * (torch.relu(cfg.hinge_margin - sdf) * outside).flatten(-3).sum(-1)
     area = sdf.flatten(-3).sum(-1)
     znorm = torch.sqrt((z ** 2).sum(-1) + 1e-12)
     return (hinge - cfg.lambda_area * area) / n + cfg.lambda_z * znorm
@@ -117,11 +95,8 @@ def _objective(sdf: torch.Tensor, observed: torch.Tensor, z: torch.Tensor,
 def _initial_latent(model: ISPModel, observed: torch.Tensor, category, cfg: LatentFitConfig
                     ) -> torch.Tensor:
     mean = model.mean_latent(category).detach()
-    if cfg.init == "mean":
+    if cfg.init == LatentInit.mean:
         return mean.clone()
-    if cfg.init not in ("iou", "objective"):
-        raise ValueError(f"LatentFitConfig.init must be 'iou', 'mean' or 'objective', "
-                         f"got {cfg.init!r}")
     cands = model.latents.weight.detach()
     if len(model.config.categories) > 1 and category is not None:
         c = int(model.category_index(category, 1)[0])
@@ -132,7 +107,7 @@ def _initial_latent(model: ISPModel, observed: torch.Tensor, category, cfg: Late
     with torch.no_grad():
         for z in cands:
             sdf, _ = model.pattern_grid(z, r, category)
-            if cfg.init == "iou":
+            if cfg.init == LatentInit.iou:
                 scores.append(-panel_iou(sdf <= 0, observed))
             else:
                 scores.append(float(_objective(sdf, observed.float(), z, cfg)))
@@ -141,22 +116,24 @@ def _initial_latent(model: ISPModel, observed: torch.Tensor, category, cfg: Late
 
 def fit_latent_to_mask(model: ISPModel, partial_mask: torch.Tensor | np.ndarray,
                        category: str | int | None = None,
-                       config: LatentFitConfig = LatentFitConfig(),
+                       config: LatentFitConfig | None = None,
                        outside_mask: torch.Tensor | np.ndarray | None = None,
-                       init_latent: torch.Tensor | None = None) -> LatentFitResult:
+                       init_latent: torch.Tensor | None = None,
+                       outside_weight: float = 1.0) -> LatentFitResult:
     """Recovers the complete panels from a partial panel mask by Eq. (z).
 
     Args:
         model: trained ISP (its weights are not changed).
         partial_mask: ``M~`` ``(2, R, R)`` bool, panel 0 front, on UV-map cell centres.
         category: garment category (required for multi-category models).
-        config: fit settings.
+        config: fit settings (default: :class:`~dmap.isp.settings.LatentFitConfig`'s).
         outside_mask: optional ``(2, R, R)`` bool cells known to lie *outside* the panels (not in
             the paper; the DISP plugin's silhouette carving finds them). Each adds the mirror of
-            the inside hinge, ``ReLU(m - s_u)`` times ``config.outside_weight``, to the first sum. Cells that are also in
+            the inside hinge, ``ReLU(m - s_u)`` times ``outside_weight``, to the first sum. Cells that are also in
             ``partial_mask`` are ignored (the observation wins).
         init_latent: ``(D,)`` start of the fit instead of ``config.init`` (for a refit from a
             previous ``z*``).
+        outside_weight: weight of the outside hinge relative to the inside one.
 
     Returns:
         The fitted latent, complete mask ``M`` and SDF grid.
@@ -165,6 +142,7 @@ def fit_latent_to_mask(model: ISPModel, partial_mask: torch.Tensor | np.ndarray,
         InputError: (a ``ValueError``) ``partial_mask`` or ``outside_mask`` has the wrong shape,
             or ``partial_mask`` has no observed cell.
     """
+    config = LatentFitConfig() if config is None else config
     observed = torch.as_tensor(np.asarray(partial_mask) if not isinstance(partial_mask, torch.Tensor)
                                else partial_mask)
     if observed.ndim != 3 or observed.shape[0] != 2 or observed.shape[1] != observed.shape[2]:
@@ -201,7 +179,7 @@ def fit_latent_to_mask(model: ISPModel, partial_mask: torch.Tensor | np.ndarray,
         losses = np.zeros(config.iterations)
         for it in range(config.iterations):
             sdf, _ = model.pattern_grid(z, r, category)
-            loss = _objective(sdf, obs_f, z, config, out_f)
+            loss = _objective(sdf, obs_f, z, config, out_f, outside_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -360,7 +360,7 @@ def residual_maps(maps: np.ndarray, masks: np.ndarray, base: np.ndarray) -> np.n
 
 def fit_normaliser(dataset: Sequence[Any], uv_resolution: int = 64,
                    maps: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, margin: float = 1.05) -> Any:
-    """Fits the prior's per-category :class:`~dmap.diffusion.guidance.UVNormaliser` on posed maps.
+    """Fits the prior's per-category :class:`~dmap.diffusion.normaliser.UVNormaliser` on posed maps.
 
     Args:
         dataset: ``SyntheticSample`` sequence (ignored when ``maps`` is given).
@@ -371,7 +371,7 @@ def fit_normaliser(dataset: Sequence[Any], uv_resolution: int = 64,
     Returns:
         The normaliser (``K = len(CATEGORIES)`` rows; categories without data get pooled values).
     """
-    from dmap.diffusion.guidance import UVNormaliser
+    from dmap.diffusion.normaliser import UVNormaliser
 
     uv, m, c = maps if maps is not None else uv_maps(dataset, uv_resolution)
     if len(uv) == 0:
@@ -385,7 +385,7 @@ class PriorDataset:
     Args:
         dataset: ``SyntheticSample`` sequence.
         uv_resolution: ``R``.
-        normaliser: the :class:`~dmap.diffusion.guidance.UVNormaliser` (from :func:`fit_normaliser`).
+        normaliser: the :class:`~dmap.diffusion.normaliser.UVNormaliser` (from :func:`fit_normaliser`).
         maps: precomputed :func:`uv_maps` output (``dataset`` is then ignored).
         progress: show a tqdm bar while the maps are rasterised.
 

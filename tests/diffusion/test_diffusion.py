@@ -13,14 +13,35 @@ import numpy as np
 import pytest
 import torch
 
-from dmap.diffusion.guidance import (DISPGuidance, UVNormaliser, complete_uv_map,
-                                     network_to_uv_layout, uv_to_network_layout)
-from dmap.diffusion.sampling import SamplerConfig, predict_regression, sample
+from dmap.diffusion.guidance import DISPGuidance
+from dmap.diffusion.layout import network_to_uv_layout, uv_to_network_layout
+from dmap.diffusion.normaliser import UVNormaliser
+from dmap.diffusion.sampling import predict_regression, sample
+from dmap.diffusion.settings import GuidanceConfig, SamplerConfig
+from dmap.disp.completion import complete_uv_map as disp_complete_uv_map
+from dmap.disp.settings import DISPSettings, StartConfig
 from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
 from dmap.diffusion.unet import DenoiserModel, UNetConfig, load_denoiser, save_denoiser
 from dmap.train.diffusion import TrainConfig, train_diffusion
 
 R = 8
+
+
+def guidance_config(**kw) -> GuidanceConfig:
+    """The guidance these toy tests were tuned with: exact, rho 1, constant schedule (the paper's)."""
+    return GuidanceConfig(**{"mode": "exact", "rho": 1.0, "rho_schedule": "constant", **kw})
+
+
+def complete_uv_map(model, partial, pm, panel, norm, steps, mode="exact", rho=None, seed=0, start="noise",
+                    strength=0.5, output_mask="predicted", keep_observed=False, initial_uv=None):
+    """``dmap.disp.completion.complete_uv_map`` with the toy tests' settings: DDIM with eta 0, the
+    paper's guidance (automatic rho by default), the sample's own mask."""
+    settings = DISPSettings(sampler=SamplerConfig(num_steps=steps, eta=0.0),
+                            guidance=guidance_config(mode=mode, rho=rho),
+                            start=StartConfig(kind=start, strength=strength), output_mask=output_mask,
+                            keep_observed=keep_observed, seed=seed)
+    uv, mask, _ = disp_complete_uv_map(model, partial, pm, panel, 0, norm, settings, initial_uv=initial_uv)
+    return uv, mask
 
 
 def tiny_config(**kw) -> UNetConfig:
@@ -163,7 +184,7 @@ class TestSampling:
         torch.manual_seed(0)
         cond = torch.randn(2, 3, R, 2 * R)
         m = DenoiserModel(tiny_config(cond_channels=3, num_class_embeds=4)).eval()
-        x = sample(m, cond=cond, category=torch.tensor([0, 2]), sampler=SamplerConfig(num_steps=3))
+        x = sample(m, cond=cond, category=torch.tensor([0, 2]), sampler=SamplerConfig(num_steps=3, eta=0.0))
         assert x.shape == (2, 4, R, 2 * R)
         reg = DenoiserModel(tiny_config(in_channels=0, cond_channels=3, out_channels=5))
         assert predict_regression(reg, cond).shape == (2, 5, R, 2 * R)
@@ -213,8 +234,8 @@ class TestGuidance:
 
     def test_jacobian_free_gradient_formula(self):
         maps, mask = toy_maps(1, 0)
-        g = DISPGuidance(*_half_observed(maps[0], mask), mask, 0, UVNormaliser(), rho=1.0,
-                         mode="jacobian_free")
+        g = DISPGuidance(*_half_observed(maps[0], mask), mask, 0, UVNormaliser(),
+                         guidance_config(mode="jacobian_free"))
         x_t, eps, ab = torch.randn(1, 4, R, 2 * R), torch.randn(1, 4, R, 2 * R), torch.tensor(0.3)
         x0 = ((x_t - (1 - ab).sqrt() * eps) / ab.sqrt()).requires_grad_(True)
         (ref,) = torch.autograd.grad(g.loss(x0).sum(), x0)
@@ -225,7 +246,8 @@ class TestGuidance:
         g.rho_schedule = "sqrt_alpha_bar"  # rho * sqrt(alpha_bar): the x0-space gradient itself
         torch.testing.assert_close(g(x_t, 0, eps, ab), ref)
         with pytest.raises(ValueError, match="rho_schedule"):
-            DISPGuidance(*_half_observed(maps[0], mask), mask, 0, UVNormaliser(), rho_schedule="cosine")
+            DISPGuidance(*_half_observed(maps[0], mask), mask, 0, UVNormaliser(),
+                         guidance_config(rho_schedule="cosine"))
 
     def test_silhouette_term_pulls_cells_back_inside(self):
         """The free-space term: zero when every cell projects inside the mask, positive and
@@ -243,8 +265,8 @@ class TestGuidance:
         cols, rows = np.floor(pix[:, 0]).astype(int), np.floor(pix[:, 1]).astype(int)
         sil[rows, cols] = True
         sil = sil | np.roll(sil, 1, 0) | np.roll(sil, -1, 0) | np.roll(sil, 1, 1) | np.roll(sil, -1, 1)
-        g = DISPGuidance(partial, pm, mask, 0, norm, silhouette=SilhouetteDistance(cam, {"front": sil}),
-                         silhouette_weight=1.0)
+        g = DISPGuidance(partial, pm, mask, 0, norm, guidance_config(silhouette_weight=1.0),
+                         silhouette=SilhouetteDistance(cam, {"front": sil}))
         x0 = norm.encode(maps[0], mask, 0)[None]
         assert float(g.silhouette_term(x0)) == pytest.approx(0.0, abs=1e-9)
         moved = x0.clone()
@@ -256,11 +278,11 @@ class TestGuidance:
         assert float(grad[:, 0].sum()) > 0  # the way back is -x
         after = g.silhouette_term((moved - 0.1 * grad / grad.abs().max()).detach())
         assert float(after) < float(before.detach())
-        assert float(g.loss(moved.detach())) > float(DISPGuidance(partial, pm, mask, 0, norm).loss(moved.detach()))
+        assert float(g.loss(moved.detach())) > float(DISPGuidance(partial, pm, mask, 0, norm, guidance_config()).loss(moved.detach()))
         with pytest.raises(ValueError, match="needs the views"):
-            DISPGuidance(partial, pm, mask, 0, norm, silhouette_weight=1.0)
+            DISPGuidance(partial, pm, mask, 0, norm, guidance_config(silhouette_weight=1.0))
         with pytest.raises(ValueError, match="silhouette_weight"):
-            DISPGuidance(partial, pm, mask, 0, norm, silhouette=g.silhouette, silhouette_weight=-1.0)
+            DISPGuidance(partial, pm, mask, 0, norm, guidance_config(silhouette_weight=-1.0), silhouette=g.silhouette)
 
     @pytest.mark.parametrize("mode", ["exact", "jacobian_free"])
     def test_guidance_reduces_loss_untrained(self, mode):
@@ -270,10 +292,10 @@ class TestGuidance:
         maps, mask = toy_maps(1, 0)
         norm = UVNormaliser.fit(maps, [mask], [0], num_categories=1)
         partial, pm = _half_observed(maps[0], mask)
-        cfg = SamplerConfig(kind="ddim", num_steps=8)
+        cfg = SamplerConfig(kind="ddim", num_steps=8, eta=0.0)
         finals = {}
         for rho in (0.0, 20.0):
-            g = DISPGuidance(partial, pm, mask, 0, norm, rho=rho, mode=mode)
+            g = DISPGuidance(partial, pm, mask, 0, norm, guidance_config(rho=rho, mode=mode))
             x = sample(m, (1, 4, R, 2 * R), sampler=cfg, guidance=g,
                        generator=torch.Generator().manual_seed(0))
             finals[rho] = float(g.loss(x))
@@ -288,8 +310,7 @@ class TestGuidance:
         for k, gt in enumerate(tests):
             partial, pm = _half_observed(gt, mask)
             for rho, errs in ((None, err_g), (0.0, err_u)):  # None: default_rho
-                uv, m = complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=20,
-                                        guidance_mode=mode, rho=rho, seed=k)
+                uv, m = complete_uv_map(res.model, partial, pm, mask, norm, 20, mode=mode, rho=rho, seed=k)
                 assert uv.shape == (2, 3, R, R) and m.shape == (2, R, R) and m.dtype == torch.bool
                 assert (uv.permute(0, 2, 3, 1)[~m] == -1).all()
                 back = mask[1] & m[1].numpy()
@@ -308,8 +329,7 @@ class TestGuidance:
         partial, pm = _half_observed(gt, mask)
         panel = mask.copy()
         panel[:, 0, :] = True  # a row the toy prior never generates: its mask channel says empty there
-        uv, m = complete_uv_map(res.model, partial, pm, panel, 0, norm, steps=10, output_mask="panel",
-                                keep_observed=True)
+        uv, m = complete_uv_map(res.model, partial, pm, panel, norm, 10, output_mask="panel", keep_observed=True)
         assert (m.numpy() == panel).all()
         inside = uv.permute(0, 2, 3, 1)[m]
         assert not (inside == -1).all(-1).any()
@@ -322,8 +342,8 @@ class TestGuidance:
         partial, pm = _half_observed(gt, mask)
         errs = {}
         for strength in (0.05, 1.0):
-            uv, m = complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=20, rho=0.0,
-                                    start="nearest_fill", strength=strength, output_mask="panel")
+            uv, m = complete_uv_map(res.model, partial, pm, mask, norm, 20, rho=0.0, start="nearest_fill",
+                                    strength=strength, output_mask="panel")
             errs[strength] = np.abs(uv[0].numpy()[:, pm[0]] - gt[0][:, pm[0]]).mean()
         assert errs[0.05] < 0.5 * errs[1.0], errs  # measured 0.038 vs 0.19
         with pytest.raises(ValueError, match="strength"):
@@ -331,27 +351,27 @@ class TestGuidance:
 
 
     def test_guess_start_stays_near_the_guess_and_checks_it(self, toy_prior):
-        """start="guess": SDEdit from a complete guess moved onto U~ (blend_observations)."""
+        """start.kind="skinned_rest": SDEdit from a complete guess (``initial_uv``) moved onto U~
+        (blend_observations)."""
         res, norm, mask, _ = toy_prior
         gt = toy_maps(1, 4)[0][0]
         partial, pm = _half_observed(gt, mask)
         guess = np.where(mask[:, None], gt + 0.05, -1.0).astype(np.float32)  # off by 5 cm everywhere
-        uv, m = complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=20, start="guess",
-                                initial_uv=guess, strength=0.05, output_mask="panel")
+        uv, m = complete_uv_map(res.model, partial, pm, mask, norm, 20, start="skinned_rest", initial_uv=guess,
+                                strength=0.05, output_mask="panel")
         back = mask[1]
         err_guess = np.abs(uv[1].numpy()[:, back] - gt[1][:, back]).mean()
-        noise, _ = complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=20, output_mask="panel")
+        noise, _ = complete_uv_map(res.model, partial, pm, mask, norm, 20, output_mask="panel")
         err_noise = np.abs(noise[1].numpy()[:, back] - gt[1][:, back]).mean()
         assert err_guess < 0.5 * err_noise, (err_guess, err_noise)
         with pytest.raises(ValueError, match="initial_uv is given exactly"):
-            complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=2, start="guess")
+            complete_uv_map(res.model, partial, pm, mask, norm, 2, start="skinned_rest")
         with pytest.raises(ValueError, match="shape"):
-            complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=2, start="guess",
-                            initial_uv=guess[:, :, :-1])
+            complete_uv_map(res.model, partial, pm, mask, norm, 2, start="skinned_rest", initial_uv=guess[:, :, :-1])
         bad = guess.copy()
         bad[1, 0][mask[1]] = np.nan
         with pytest.raises(ValueError, match="NaN"):
-            complete_uv_map(res.model, partial, pm, mask, 0, norm, steps=2, start="guess", initial_uv=bad)
+            complete_uv_map(res.model, partial, pm, mask, norm, 2, start="skinned_rest", initial_uv=bad)
 
 
 # ----------------------------------------------------------------------------- training

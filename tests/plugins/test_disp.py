@@ -23,12 +23,24 @@ def _samples():
 
 
 def _fast_config(bundle, **kw):
+    """A fast ``DISPConfig``: a dict value updates that settings group (``sampler=dict(num_steps=5)``)."""
     from dmap_plugins.disp import DISPConfig
 
-    base = dict(weights=str(bundle), iterations=40, grid_resolution=32, steps=3, threads=1,
-                device="cpu")
-    base.update(kw)
-    return DISPConfig(**base)
+    groups = {"latent_fit": {"iterations": 40}, "sampler": {"num_steps": 3}}
+    top = dict(weights=str(bundle), grid_resolution=32, threads=1, device="cpu")
+    for key, value in kw.items():
+        if isinstance(value, dict):
+            groups.setdefault(key, {}).update(value)
+        else:
+            top[key] = value
+    return DISPConfig(**top, **groups)
+
+
+def _make(config):
+    """The ``disp`` stage built by its registered factory."""
+    from dmap.registry import build_registry
+
+    return build_registry(autoload=False).create("garment_prior", config)
 
 
 @pytest.fixture(scope="module")
@@ -48,9 +60,7 @@ def registry():
 
 @pytest.fixture(scope="module")
 def prior(bundle):
-    from dmap_plugins.disp import DISPPrior
-
-    return DISPPrior(_fast_config(bundle))
+    return _make(_fast_config(bundle))
 
 
 def _pipeline(registry, garment_prior_config):
@@ -146,17 +156,18 @@ def test_skinned_rest_start_stays_near_the_skinned_rest_garment(registry, bundle
     for a residual prior, whose zero residual is that guess); from noise it does not."""
     from dmap.geometry.uvmap import blend_observations
     from dmap.io import load_input
-    from dmap_plugins.disp import _skinned_rest_map
+    from dmap.disp.fit import skinned_rest_map
 
     weights = {"world": bundle, "body": body_frame_bundle, "residual": residual_bundle}[which]
     inp = load_input(FIXTURE / "skirt" / "000000.npz")
     errors = {}
     for start in ("skinned_rest", "noise"):
-        pipeline = _pipeline(registry, _fast_config(weights, start=start, strength=0.02, steps=50))
+        pipeline = _pipeline(registry, _fast_config(weights, start=dict(kind=start, strength=0.02),
+                                                    sampler=dict(num_steps=50)))
         result = pipeline.run(inp)
         partial, rest, posed = result.observations.partial_uv, result.prior.rest, result.prior.posed
         region = rest.panel_mask | np.asarray(partial.mask)
-        guess = blend_observations(_skinned_rest_map(rest.mesh, result.observations.body, region, R, 8, 50),
+        guess = blend_observations(skinned_rest_map(rest.mesh, result.observations.body, region, R, 8, 50),
                                    np.asarray(partial.positions), np.asarray(partial.mask), region)
         inside = posed.uv_mask
         errors[start] = float(np.median(np.linalg.norm(posed.uv_map - guess, axis=1)[inside]))
@@ -175,7 +186,7 @@ def test_residual_prior_returns_positions_and_checks_its_metadata(registry, resi
     import json
 
     from dmap.io import load_input
-    from dmap_plugins.disp import load_disp_weights
+    from dmap.disp.bundle import load_disp_weights
 
     assert load_disp_weights(str(residual_bundle)).target == "residual"
     inp = load_input(FIXTURE / "trousers" / "000000.npz")
@@ -189,7 +200,7 @@ def test_residual_prior_returns_positions_and_checks_its_metadata(registry, resi
     np.testing.assert_allclose(got, want, atol=1e-4)
     assert "skinned_rest" in pipeline.stages["garment_prior"].timings
     # a residual prior whose metadata lacks the skinning settings: refused in one line
-    from dmap.weights import MANIFEST, write_bundle
+    from dmap.disp.bundle import MANIFEST, write_bundle
 
     cfg = json.loads((residual_bundle / "prior" / "config.json").read_text())
     cfg["metadata"].pop("skinning")
@@ -209,11 +220,10 @@ def test_anchored_isp_places_the_rest_garment_on_the_body(tmp_path_factory):
 
     from dmap.evaluate import observe_with_oracles
     from dmap.isp.anchor import rest_anchor_point
-    from dmap_plugins.disp import DISPPrior
 
     b = build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-anchor", tmp_path_factory.mktemp("disp_a"),
                           R, isp_steps=40, rest_anchor="joint")
-    prior = DISPPrior(_fast_config(b))
+    prior = _make(_fast_config(b))
     s = _samples()[2]                                          # a shirt
     obs = observe_with_oracles([s], R, True)[0]
     with pytest.raises(InputError) as err:
@@ -290,19 +300,15 @@ def test_posed_mesh_rejects_nan_and_empty_maps():
 
 # ---------------------------------------------------------------------------------- errors
 def test_missing_bundle_one_line(tmp_path):
-    from dmap_plugins.disp import DISPPrior
-
     for location in (str(tmp_path / "nowhere"), "builtin://weights/disp-does-not-exist"):
         with pytest.raises(ModelFileError) as e:
-            DISPPrior(_fast_config(location))
+            _make(_fast_config(location))
         msg = _one_line(e)
         assert msg.startswith(f"no DISP weights at {location}: train them with dmap-train")
         assert "garment_prior.weights=<folder>" in msg
 
 
 def test_tampered_bundle_one_line(bundle, tmp_path):
-    from dmap_plugins.disp import DISPPrior
-
     copy = tmp_path / "tampered"
     shutil.copytree(bundle, copy)
     target = copy / "prior" / "model.safetensors"
@@ -311,13 +317,13 @@ def test_tampered_bundle_one_line(bundle, tmp_path):
     data[-1] ^= 0xFF
     target.write_bytes(bytes(data))
     with pytest.raises(ModelFileError, match="does not match its sha256") as e:
-        DISPPrior(_fast_config(copy))
+        _make(_fast_config(copy))
     _one_line(e)
 
 
-def test_wrong_resolution_one_line(bundle, prior):
+def test_wrong_resolution_one_line(registry, bundle, prior):
+    from dmap.pipeline import Pipeline, PipelineSettings
     from dmap.types import PartialUVMap
-    from dmap_plugins.disp import DISPPrior
 
     pos = np.full((2, 3, 16, 16), -1.0, np.float32)
     mask = np.zeros((2, 16, 16), bool)
@@ -327,18 +333,21 @@ def test_wrong_resolution_one_line(bundle, prior):
         prior.fit(PartialUVMap(pos, mask), "skirt", None)
     msg = _one_line(e)
     assert "R=16" in msg and f"R={R}" in msg
+    # the prior declares the resolution of its bundle; the pipeline adopts it and refuses another
+    assert prior.uv_resolution == R
+    stages = dict(_pipeline(registry, _fast_config(bundle)).stages)
+    assert Pipeline(stages, PipelineSettings()).settings.uv_resolution == R
     with pytest.raises(ConfigError) as e:
-        DISPPrior(_fast_config(bundle, uv_resolution=64))
+        Pipeline(stages, PipelineSettings(uv_resolution=64))
     msg = _one_line(e)
-    assert "64" in msg and f"R={R}" in msg
+    assert "pipeline.uv_resolution=64" in msg and f"R={R}" in msg
 
 
 def test_bad_setting_and_unknown_category(bundle, prior, monkeypatch):
     from dmap.types import PartialUVMap
-    from dmap_plugins.disp import DISPPrior
 
-    with pytest.raises(ConfigError, match="guidance_mode") as e:
-        DISPPrior(_fast_config(bundle, guidance_mode="fast"))
+    with pytest.raises(ConfigError, match="garment_prior.guidance.mode") as e:
+        _fast_config(bundle, guidance=dict(mode="fast"))
     _one_line(e)
     monkeypatch.setattr(prior.weights, "categories", ("skirt",))
     uv_map, mask = _samples()[2].uv_map(R)
@@ -350,14 +359,14 @@ def test_bad_setting_and_unknown_category(bundle, prior, monkeypatch):
 def test_nan_from_the_sampler_is_a_numerical_error(prior, monkeypatch):
     import torch
 
-    import dmap.diffusion.guidance as guidance
+    import dmap.disp.completion as completion
     from dmap.types import PartialUVMap
 
     def diverged(*args, **kwargs):
         mask = torch.as_tensor(args[3])
         return torch.full((2, 3, R, R), float("nan")), mask, None
 
-    monkeypatch.setattr(guidance, "complete_uv_map", diverged)
+    monkeypatch.setattr(completion, "complete_uv_map", diverged)
     uv_map, mask = _samples()[0].uv_map(R)
     with pytest.raises(NumericalError, match="NaN") as e:
         prior.fit(PartialUVMap(uv_map, mask), "skirt", None)
@@ -373,7 +382,7 @@ def test_dmap_plugins_lists_disp_without_torch(cli_env):
             "assert not heavy, heavy")
     out = subprocess.run([sys.executable, "-c", code], env=cli_env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "disp  [dmap]" in out.stdout and "guidance_mode: str = 'jacobian_free'" in out.stdout
+    assert "disp  [dmap]" in out.stdout and "guidance: GuidanceConfig = GuidanceConfig(mode='jacobian_free'" in out.stdout
 
 
 def test_reconstruct_without_weights_fails_in_one_line(tmp_path, cli_env):
@@ -392,7 +401,7 @@ def test_reconstruct_without_weights_fails_in_one_line(tmp_path, cli_env):
 
 @pytest.mark.parametrize("which", ["world", "residual"])
 def test_silhouette_guidance_keeps_the_garment_inside_the_masks(registry, bundle, residual_bundle, which):
-    """silhouette_weight > 0: the free-space term moves the completed garment towards the inside of
+    """guidance.silhouette_weight > 0: the free-space term moves the completed garment towards the inside of
     the observed garment masks, through the prior's frame and residual base back to the world."""
     import torch
 
@@ -404,7 +413,8 @@ def test_silhouette_guidance_keeps_the_garment_inside_the_masks(registry, bundle
     inp = load_input(FIXTURE / "trousers" / "000000.npz")
     outside = {}
     for w in (0.0, 2.0):
-        pipeline = _pipeline(registry, _fast_config(weights, steps=10, silhouette_weight=w))
+        pipeline = _pipeline(registry, _fast_config(weights, sampler=dict(num_steps=10),
+                                                    guidance=dict(silhouette_weight=w)))
         result = pipeline.run(inp)
         partial = result.observations.partial_uv
         assert set(partial.silhouettes) == {"front", "back"} and partial.camera is not None
@@ -456,23 +466,22 @@ def _short_trousers(registry, bundle):
 
 
 def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
-    """carve_distance > 0: the pattern loses the fabric that G places outside every view's mask.
+    """carving.distance > 0: the pattern loses the fabric that G places outside every view's mask.
 
     On the short trousers (``_short_trousers``) carving refits the grown legs away. The observed
     cells stay, and U^ stays defined on every cell of the new M."""
     import torch
 
     from dmap.geometry.silhouette import SilhouetteDistance
-    from dmap_plugins.disp import DISPPrior
 
     obs, partial, keep, sils = _short_trousers(registry, bundle)
     sil = SilhouetteDistance(partial.camera, sils)
 
     free, panel, carved = {}, {}, {}
-    runs = {"off": dict(carve_distance=0.0), "unguarded": dict(carve_distance=0.005, carve_trade=1e9),
-            "guarded": dict(carve_distance=0.005, carve_trade=0.0)}
+    runs = {"off": dict(distance=0.0), "unguarded": dict(distance=0.005, trade=1e9),
+            "guarded": dict(distance=0.005, trade=0.0)}
     for name, settings in runs.items():
-        prior = DISPPrior(_fast_config(bundle, steps=3, carve_rounds=3, **settings))
+        prior = _make(_fast_config(bundle, carving=dict(rounds=3, **settings)))
         result = prior.fit(partial, "trousers", obs.body)
         rest, posed = result.rest, result.posed
         v = np.asarray(posed.mesh.vertices)
@@ -489,7 +498,7 @@ def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
     assert (panel["unguarded"] & c).sum() < 0.5 * c.sum()  # the refit honours most of them
     # the tiny ISP (4 fixture garments) has no short trousers, so only part of the legs can go,
     # and without the guard the weight-10 refit gives up observed cells for it (173 of 237 kept,
-    # measured); with carve_trade = 0 none that the first pattern covered is given up
+    # measured); with carving.trade = 0 none that the first pattern covered is given up
     assert free["off"] > 0.05, free  # the grown legs
     assert free["unguarded"] < 0.9 * free["off"], free
     covered = {name: int((m & keep).sum()) for name, m in panel.items()}
@@ -497,19 +506,18 @@ def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
 
 
 def test_silhouette_cut_follows_the_masks(registry, bundle):
-    """carve_cut > 0: G_rest is meshed again from the SDF raised to the free-space distance, so the
+    """carving.cut > 0: G_rest is meshed again from the SDF raised to the free-space distance, so the
     grown legs of the short trousers are cut at the masks' edge without a refit; the centres of the
     observed cells stay in M, z* is unchanged and U^ is defined on every cell of the cut M."""
     import torch
 
     from dmap.geometry.silhouette import SilhouetteDistance
-    from dmap_plugins.disp import DISPPrior
 
     obs, partial, keep, sils = _short_trousers(registry, bundle)
     sil = SilhouetteDistance(partial.camera, sils)
     free, results = {}, {}
     for name, level in (("off", 0.0), ("cut", 0.003)):
-        prior = DISPPrior(_fast_config(bundle, steps=3, keep_observed=True, carve_cut=level))
+        prior = _make(_fast_config(bundle, keep_observed=True, carving=dict(cut=level)))
         result = results[name] = prior.fit(partial, "trousers", obs.body)
         v = torch.as_tensor(np.asarray(result.posed.mesh.vertices), dtype=torch.float32)
         free[name] = float((sil(v, reduce="min") > 0.006).float().mean())
@@ -527,8 +535,8 @@ def test_silhouette_cut_follows_the_masks(registry, bundle):
     # would otherwise move observed cells, whose centres are never cut, far into free space)
     assert free["off"] > 0.05, free  # the grown legs
     assert free["cut"] < 0.25 * free["off"], free
-    with pytest.raises(ConfigError, match="carve_cut"):
-        DISPPrior(_fast_config(bundle, carve_cut=-1.0))
+    with pytest.raises(ConfigError, match="garment_prior.carving.cut"):
+        _fast_config(bundle, carving=dict(cut=-1.0))
 
 
 def test_free_space_occlusion_ignores_views_where_the_body_hides_the_point(registry, bundle):
@@ -540,7 +548,8 @@ def test_free_space_occlusion_ignores_views_where_the_body_hides_the_point(regis
 
     from dmap.io import load_input
     from dmap.types import PartialUVMap
-    from dmap_plugins.disp import _outside, _silhouette_distance
+    from dmap.disp.fit import outside as _outside
+    from dmap.disp.fit import silhouette_distance as _silhouette_distance
 
     obs = _pipeline(registry, _fast_config(bundle)).run(load_input(FIXTURE / "trousers" / "000000.npz")).observations
     full, body = obs.partial_uv, obs.body

@@ -163,7 +163,7 @@ def test_resume_false_starts_afresh(runs, tmp_path, capsys):
 def test_bundle_verifies_and_loads(runs, tmp_path, capsys):
     from dmap.diffusion.unet import load_denoiser
     from dmap.isp.networks import load_isp
-    from dmap.weights import open_bundle
+    from dmap.disp.bundle import open_bundle
 
     out = tmp_path / "weights" / "disp-test"
     code, err = train(["task=bundle", f"bundle.isp_run={runs[0]}", f"bundle.prior_run={runs[1]}",
@@ -193,7 +193,7 @@ def test_bundle_verifies_and_loads(runs, tmp_path, capsys):
 
 
 def test_bundle_with_isp_only(runs, tmp_path, capsys):
-    from dmap.weights import open_bundle
+    from dmap.disp.bundle import open_bundle
 
     out = tmp_path / "b"
     code, err = train(["task=bundle", f"bundle.isp_run={runs[0]}", f"out_dir={out}"], capsys)
@@ -204,7 +204,7 @@ def test_bundle_with_isp_only(runs, tmp_path, capsys):
 
 def test_bundle_takes_a_part_from_another_bundle(runs, tmp_path, capsys):
     """A retrained ISP paired with the prior of an existing bundle: files, hashes and records carried."""
-    from dmap.weights import open_bundle
+    from dmap.disp.bundle import open_bundle
 
     full = tmp_path / "full"
     assert train(["task=bundle", f"bundle.isp_run={runs[0]}", f"bundle.prior_run={runs[1]}", f"out_dir={full}"],
