@@ -17,9 +17,9 @@ sample and the ``disp`` prior is fitted to it at every setting:
 and every result is scored with ``sample.evaluate`` (CD in cm, silhouette IoU, NC). The latent
 fit of Eq. (z) alone is timed at 50, 100 and 300 iterations (``--fit-iterations``), scored by the IoU
 of its panel mask M against the true one at the bundle's R ("M IoU"); in the sampler rows the
-fit uses ``--iterations`` (default: DISPConfig's) and "M IoU" is that fit's.
+fit uses ``--iterations`` (default: ``latent_fit.iterations``'s) and "M IoU" is that fit's.
 
-Seconds are per garment, the whole ``DISPPrior.fit`` (latent fit, rest mesh, completion, posed
+Seconds are per garment, the whole DISP fit (``dmap.disp.fit.fit``: latent fit, rest mesh, completion, posed
 mesh; one untimed warm-up fit first); "completion" is the guided sampling alone. Metrics are
 medians over the garments. Prints a Markdown table for ``docs/benchmarks.md``, headed by the
 machine (CPU model, threads, torch version, device).
@@ -40,7 +40,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dmap.evaluate import choose_samples, parse_settings
+from dmap.evaluate import apply_settings, choose_samples
 
 REPO = Path(__file__).resolve().parents[1]
 GUIDANCE = (("exact", "exact"), ("jacobian_free", "Jacobian-free"))
@@ -99,11 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fit-iterations", type=int, nargs="+", default=[50, 100, 300],
                    help="latent-fit iteration counts timed alone")
     p.add_argument("--iterations", type=int, default=None,
-                   help="latent-fit iterations in the sampler rows (default: DISPConfig's)")
+                   help="latent-fit iterations in the sampler rows (default: latent_fit.iterations's)")
     p.add_argument("--grid-resolution", type=int, default=None,
-                   help="DISP rest-mesh grid (default: DISPConfig's; the tables in docs/benchmarks.md used 64)")
+                   help="DISP rest-mesh grid (default: grid_resolution's; the tables in docs/benchmarks.md used 64)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                   help="any other DISPConfig field, e.g. --set keep_observed=true (repeatable)")
+                   help="any other DISPConfig setting, e.g. --set keep_observed=true or "
+                        "--set guidance.rho_schedule=constant (repeatable)")
     p.add_argument("--modes", nargs="+", default=[g for g, _ in GUIDANCE], choices=[g for g, _ in GUIDANCE],
                    help="guidance modes to run (default: both)")
     p.add_argument("--seed", type=int, default=0)
@@ -118,21 +119,20 @@ def main(argv: Sequence[str] | None = None) -> str:
     import torch
 
     from dmap.errors import InputError
-    from dmap.isp.fit import LatentFitConfig, fit_latent_to_mask, panel_iou
+    from dmap.isp.fit import fit_latent_to_mask, panel_iou
     from dmap.registry import default_registry
 
     args = build_parser().parse_args(argv)
     log = lambda s: print(s, file=sys.stderr)  # noqa: E731
     registry = default_registry()
-    config_class = registry.get("garment_prior", "disp").config_class
+    d = registry.get("garment_prior", "disp").config_class()
     if args.iterations is None:
-        args.iterations = config_class().iterations
+        args.iterations = d.latent_fit.iterations
     if args.grid_resolution is None:
-        args.grid_resolution = config_class().grid_resolution
-    extra = parse_settings(config_class, args.settings)
-    base = config_class(
-        name="disp", weights=str(args.weights), iterations=args.iterations, **extra,
-        grid_resolution=args.grid_resolution, seed=args.seed, device=args.device, threads=args.threads)
+        args.grid_resolution = d.grid_resolution
+    base = apply_settings(replace(d, name="disp", weights=str(args.weights), grid_resolution=args.grid_resolution,
+                                  latent_fit=replace(d.latent_fit, iterations=args.iterations), seed=args.seed,
+                                  device=args.device, threads=args.threads), args.settings)
     prior = registry.create("garment_prior", base)
     w = prior.weights
     R = w.resolution
@@ -151,12 +151,14 @@ def main(argv: Sequence[str] | None = None) -> str:
 
     # Warm-up (first calls of torch kernels and of the ray caster), not timed.
     s0, p0, b0 = observed[0]
-    prior.config = replace(base, steps=2, iterations=min(args.iterations, 5))
+    prior.settings = replace(base, sampler=replace(base.sampler, num_steps=2),
+                             latent_fit=replace(base.latent_fit, iterations=min(args.iterations, 5)))
     s0.evaluate(SimpleNamespace(garment=prior.fit(p0, s0.category, b0).posed))
 
     rows, per_garment = [], []
     for sampler, steps, guidance, label in settings:
-        prior.config = replace(base, sampler=sampler, steps=steps, guidance_mode=guidance)
+        prior.settings = replace(base, sampler=replace(base.sampler, kind=sampler, num_steps=steps),
+                                 guidance=replace(base.guidance, mode=guidance))
         got = []
         for (sample, partial, body), truth in zip(observed, truth_masks):
             t0 = time.perf_counter()
@@ -181,12 +183,10 @@ def main(argv: Sequence[str] | None = None) -> str:
                      "panel_iou": _median([r["panel_iou"] for r in got])})
 
     for iterations in args.fit_iterations:
-        fit_cfg = LatentFitConfig(lambda_area=float(base.lambda_area), lambda_z=float(base.lambda_z),
-                                  iterations=int(iterations), lr=float(base.lr), init=str(base.init))
+        fit_cfg = replace(base.latent_fit, iterations=int(iterations), hinge_margin=0.0)  # the paper's hinge
         got = []
         for (sample, partial, _), truth in zip(observed, truth_masks):
-            isp = w.isp[sample.category]
-            isp_category = sample.category if len(isp.config.categories) > 1 else None
+            isp, isp_category = w.isp.model(sample.category)
             mask = torch.as_tensor(np.asarray(partial.mask).astype(bool))
             t0 = time.perf_counter()
             fitted = fit_latent_to_mask(isp, mask, isp_category, fit_cfg)

@@ -12,6 +12,7 @@ and :func:`nested`.
 from __future__ import annotations
 
 import dataclasses
+import types
 from enum import Enum
 from typing import Any, Mapping, TypeVar
 
@@ -84,3 +85,61 @@ def settings_dict(settings: Any) -> dict[str, Any]:
         return v
 
     return plain(dataclasses.asdict(settings))
+
+
+def leaf_settings(cls: type, prefix: str = "") -> dict[str, tuple[Any, Any]]:
+    """Every setting of the dataclass ``cls`` and its nested settings, ``{dotted path: (type, default)}``.
+
+    The type is the field's annotation (``typing.get_type_hints``); ``name`` fields are left out.
+    """
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    default = cls()
+    out: dict[str, tuple[Any, Any]] = {}
+    for f in dataclasses.fields(cls):
+        if f.name == "name" and not prefix:
+            continue
+        value = getattr(default, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(leaf_settings(type(value), f"{prefix}{f.name}."))
+        else:
+            out[f"{prefix}{f.name}"] = (hints[f.name], value)
+    return out
+
+
+def parse_value(kind: Any, text: str) -> Any:
+    """``text`` as a value of the annotation ``kind`` (bool, int, float, str, a Choice, Optional of one).
+
+    Raises:
+        ValueError: ``text`` is not such a value.
+    """
+    import typing
+
+    args = [a for a in typing.get_args(kind) if a is not type(None)]
+    if typing.get_origin(kind) in (typing.Union, types.UnionType) and args:
+        return None if text.lower() in ("null", "none") else parse_value(args[0], text)
+    if kind is bool:
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(text)
+        return text.lower() in ("true", "1")
+    if isinstance(kind, type) and issubclass(kind, Enum):
+        return kind(text)
+    if kind in (int, float, str):
+        return kind(text)
+    raise ValueError(f"a setting of type {kind} cannot be set here")
+
+
+def type_name(kind: Any) -> str:
+    """A short name of an annotation for messages (``int``, ``Optional[float]``)."""
+    return kind.__name__ if isinstance(kind, type) else str(kind).replace("typing.", "")
+
+
+def replace_nested(settings: T, changes: Mapping[str, Any]) -> T:
+    """A copy of the settings dataclass with ``changes`` applied (a mapping value changes a nested one)."""
+    updates = {}
+    for key, value in changes.items():
+        current = getattr(settings, key)
+        updates[key] = replace_nested(current, value) if isinstance(value, Mapping) and \
+            dataclasses.is_dataclass(current) else value
+    return dataclasses.replace(settings, **updates)

@@ -76,35 +76,41 @@ def observe_with_oracles(samples: Sequence[Any], resolution: int, use_back_view:
 def parse_settings(config_class: type, items: Sequence[str]) -> dict[str, Any]:
     """``KEY=VALUE`` strings to typed keyword arguments of a config dataclass (script options).
 
-    The type of each value is that of the field's default (bool accepts true/false/1/0).
+    ``KEY`` is a setting's path, dotted into nested settings (``sampler.num_steps=7``); the result
+    nests the same way (``{"sampler": {"num_steps": 7}}``), so ``config_class(**result)`` or
+    :func:`apply_settings` takes it. A value is parsed by the field's type (bool accepts
+    true/false/1/0, a choice its value, an optional field ``null``).
 
     Raises:
         ConfigError: a malformed item, an unknown key or a value of the wrong type.
     """
-    import dataclasses
-
+    from dmap._settings import leaf_settings, parse_value, type_name
     from dmap.errors import ConfigError
 
-    defaults = {f.name: getattr(config_class(), f.name) for f in dataclasses.fields(config_class)}
+    leaves = leaf_settings(config_class)
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
-        if not sep or key not in defaults:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(defaults))}")
-        default = defaults[key]
+        if not sep or key not in leaves:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(leaves))}")
+        kind = leaves[key][0]
         try:
-            if isinstance(default, bool):
-                if text.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(text)
-                value: Any = text.lower() in ("true", "1")
-            elif isinstance(default, (int, float, str)):
-                value = type(default)(text)
-            else:
-                raise ValueError(f"field of type {type(default).__name__} cannot be set here")
+            value = parse_value(kind, text)
         except ValueError as exc:
-            raise ConfigError(f"--set {item!r}: {key} takes a {type(default).__name__} ({exc})") from None
-        out[key] = value
+            raise ConfigError(f"--set {item!r}: {key} takes a {type_name(kind)} ({exc})") from None
+        *parents, leaf = key.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
     return out
+
+
+def apply_settings(config: Any, items: Sequence[str]) -> Any:
+    """A copy of the config dataclass ``config`` with the ``KEY=VALUE`` changes of :func:`parse_settings`."""
+    from dmap._settings import replace_nested
+
+    return replace_nested(config, parse_settings(type(config), items))
 
 
 def evaluate_pipeline(pipeline: Any, samples: Sequence[Any], log: Callable[[str], None] | None = None) -> list[SampleResult]:

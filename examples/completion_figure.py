@@ -128,13 +128,11 @@ def front_only_pipeline(resolution: int, registry=None):
                                  registry=registry)
 
 
-def disp_prior(weights: str, registry=None, **settings):
-    """The ``disp`` garment prior built from the registry with ``settings`` (DISPConfig fields)."""
+def disp_prior(config, registry=None):
+    """The ``disp`` garment prior built from the registry with ``config`` (its ``DISPConfig``)."""
     from dmap.registry import default_registry
 
-    registry = registry or default_registry()
-    config = registry.get("garment_prior", "disp").config_class(name="disp", weights=str(weights), **settings)
-    return registry.create("garment_prior", config)
+    return (registry or default_registry()).create("garment_prior", config)
 
 
 # ------------------------------------------------------------------------------------- main
@@ -158,16 +156,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-category", type=int, default=1)
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--categories", nargs="*", default=None)
-    p.add_argument("--steps", type=int, default=None, help="DISP sampler steps (default: DISPConfig's)")
+    p.add_argument("--steps", type=int, default=None, help="DISP sampler steps (default: sampler.num_steps's)")
     p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"])
     p.add_argument("--guidance", default=None, choices=["exact", "jacobian_free"],
-                   help="DISP guidance mode (default: DISPConfig's)")
+                   help="DISP guidance mode (default: guidance.mode's)")
     p.add_argument("--iterations", type=int, default=None,
-                   help="DISP latent-fit iterations (default: DISPConfig's)")
+                   help="DISP latent-fit iterations (default: latent_fit.iterations's)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                   help="any other DISPConfig field, e.g. --set start=nearest_fill (repeatable)")
+                   help="any other DISPConfig setting, e.g. --set start.kind=nearest_fill (repeatable)")
     p.add_argument("--grid-resolution", type=int, default=None,
-                   help="DISP rest-mesh grid (default: DISPConfig's; the figure in docs/ was made with 64)")
+                   help="DISP rest-mesh grid (default: grid_resolution's; the figure in docs/ was made with 64)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
@@ -178,10 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _settings(config) -> dict:
-    """The prior's settings as a JSON-ready dict (a DISPConfig dataclass or a mapping)."""
-    import dataclasses
+    """The prior's settings as a JSON-ready dict (nested settings as dicts, choices as their values)."""
+    from dmap._settings import settings_dict
 
-    return dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config)
+    return settings_dict(config)
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
@@ -192,19 +190,23 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
     args = build_parser().parse_args(argv)
     log = lambda s: print(s, file=sys.stderr)  # noqa: E731
-    from dmap.evaluate import parse_settings
+    from dataclasses import replace
+
+    from dmap.evaluate import apply_settings
     from dmap.registry import default_registry
 
     config_class = default_registry().get("garment_prior", "disp").config_class
-    extra = parse_settings(config_class, args.settings)
-    defaults = config_class()
-    for key, field in (("iterations", "iterations"), ("steps", "steps"), ("guidance", "guidance_mode"),
-                       ("grid_resolution", "grid_resolution")):
-        if getattr(args, key) is None:
-            setattr(args, key, getattr(defaults, field))
-    prior = disp_prior(args.weights, iterations=args.iterations, grid_resolution=args.grid_resolution,
-                       sampler=args.sampler, steps=args.steps, guidance_mode=args.guidance, seed=args.seed,
-                       device=args.device, threads=args.threads, **extra)
+    d = config_class()
+    args.iterations = d.latent_fit.iterations if args.iterations is None else args.iterations
+    args.steps = d.sampler.num_steps if args.steps is None else args.steps
+    args.guidance = d.guidance.mode.value if args.guidance is None else args.guidance
+    args.grid_resolution = d.grid_resolution if args.grid_resolution is None else args.grid_resolution
+    config = replace(d, name="disp", weights=str(args.weights), grid_resolution=args.grid_resolution,
+                     latent_fit=replace(d.latent_fit, iterations=args.iterations),
+                     sampler=replace(d.sampler, kind=args.sampler, num_steps=args.steps),
+                     guidance=replace(d.guidance, mode=args.guidance), seed=args.seed, device=args.device,
+                     threads=args.threads)
+    prior = disp_prior(apply_settings(config, args.settings))
     R = prior.weights.resolution
     samples = [s for s in choose_samples(args.data, args.split, args.per_category, args.categories)
                if s.category in prior.weights.categories]
@@ -295,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "figure": out.name,
         "command": "python examples/completion_figure.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "data": str(args.data), "split": args.split, "weights": str(prior.weights.root),
-        "disp": {**_settings(prior.config), "device": prior.device},  # every DISPConfig field used
+        "disp": {**_settings(prior.settings), "device": prior.device},  # every DISPConfig setting used
         "observations": "front view only (PipelineSettings(use_back_view=False)), oracle estimators",
         "columns": list(COLUMNS),
         "median_chamfer_cm": {"nearest_fill": med("nearest_fill"), "disp": med("disp")},

@@ -9,7 +9,7 @@ For each chosen sample (ground-truth estimators, U~ and M~ back-projected as in 
 
 * **UV map**: the *true* UV map U read at the vertices of the *true* rest mesh (its own pattern):
   what the UV-map representation at the bundle's R loses before any estimate is made.
-* **ISP**: the Eq. (z) latent fit to M~ with the bundle's default ``DISPConfig`` settings; the IoU
+* **ISP**: the Eq. (z) latent fit to M~ with the default DISP settings (``dmap.disp.fit.rest_garment``); the IoU
   of its panel mask M with the true one; and the garment obtained by reading the *true* UV map U
   at the vertices of the ISP's rest mesh G_rest (the true U filled by nearest cells where M exceeds
   the true mask). Its CD / IoU / NC are what a perfect UV prior could reach with this ISP.
@@ -65,12 +65,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     from dmap.metrics import chamfer_distance_cm, median_dihedral_deg, normal_consistency
     from dmap.train.data import residual_maps, skinned_rest_maps
     from dmap.types import CATEGORIES, PosedGarment
-    from dmap_plugins.disp import DISPConfig, DISPPrior
+    from dmap.disp.bundle import load_disp_weights
+    from dmap.disp.fit import rest_garment
 
     args = build_parser().parse_args(argv)
     torch.set_num_threads(args.threads)
-    prior = DISPPrior(DISPConfig(weights=args.weights, threads=args.threads, device="cpu"))
-    w = prior.weights
+    w = load_disp_weights(args.weights, "cpu")
     R = w.resolution
     samples = [s for s in choose_samples(args.data, args.split, args.per_category) if s.category in w.categories]
     observed = observe_with_oracles(samples, R, not args.front_only)
@@ -81,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         U, M = s.uv_map(R)
         own = posed_mesh_from_uv_map(s.garment_mesh(s.rest_vertices), U, M)  # the representation alone
         m_own = s.evaluate(SimpleNamespace(garment=PosedGarment(own)))
-        fitted = prior.fit_rest(partial, s.category, body=obs.body)  # steps 1-2 of DISP, its default settings
+        fitted = rest_garment(w.isp, partial, s.category, obs.body)  # steps 1-2 of DISP, its default settings
         panel, rest = fitted.panel_mask, fitted.mesh
         region = panel | M
         truth_on_isp = posed_mesh_from_uv_map(rest, fill_nearest(U, M, region), region)
