@@ -1,5 +1,5 @@
 # dmap-train: train the DISP networks (ISP, paper Sec. 3.1; the UV diffusion prior, Sec. 3.2) and
-# collect them into a weight bundle. Fields and their meaning: dmap.cli.train.TrainSettings
+# collect them into a weight bundle. Fields and their meaning: dmap.train.settings.TrainSettings
 # (docs/training.md). Required: task=isp|prior|bundle; data.root for isp and prior.
 defaults:
   - train_schema

@@ -15,9 +15,19 @@ from typing import Any, Literal
 
 import torch
 
-__all__ = ["ScheduleConfig", "NoiseSchedule"]
+from dmap._settings import Choice
 
-_BETA_SCHEDULES = {"linear": "linear", "cosine": "squaredcos_cap_v2"}
+__all__ = ["BetaSchedule", "ScheduleConfig", "NoiseSchedule"]
+
+
+class BetaSchedule(Choice):
+    """The betas of the forward process: linear (Ho et al.) or cosine (Nichol & Dhariwal)."""
+
+    linear = "linear"
+    cosine = "cosine"
+
+
+_BETA_SCHEDULES = {BetaSchedule.linear: "linear", BetaSchedule.cosine: "squaredcos_cap_v2"}
 
 
 @dataclass
@@ -38,22 +48,24 @@ class ScheduleConfig:
     """
 
     num_train_timesteps: int = 1000
-    beta_schedule: Literal["linear", "cosine"] = "linear"
+    beta_schedule: BetaSchedule = BetaSchedule.linear
     beta_start: float = 1e-4
     beta_end: float = 0.02
     clip_sample: bool = True
     clip_sample_range: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.beta_schedule not in _BETA_SCHEDULES:
+        try:
+            self.beta_schedule = BetaSchedule(self.beta_schedule)
+        except ValueError:
             raise ValueError(f"ScheduleConfig: beta_schedule {self.beta_schedule!r} not in "
-                             f"{sorted(_BETA_SCHEDULES)}")
+                             f"{[b.value for b in BetaSchedule]}") from None
         if self.num_train_timesteps < 2:
             raise ValueError("ScheduleConfig: num_train_timesteps must be >= 2")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""
-        return dataclasses.asdict(self)
+        return dict(dataclasses.asdict(self), beta_schedule=self.beta_schedule.value)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "ScheduleConfig":

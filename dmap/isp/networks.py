@@ -54,7 +54,7 @@ class ISPCheckpointError(ModelFileError, ValueError):
     """A stored ISP model does not match its JSON config (message names the file and the mismatch)."""
 
 
-@dataclass(frozen=True)
+@dataclass
 class ISPConfig:
     """ISP architecture and bookkeeping.
 
@@ -70,8 +70,10 @@ class ISPConfig:
         conditioning: ``"per_category"`` or ``"embedding"``.
         category_embedding_dim: size of the category embedding (``"embedding"`` only).
         latent_init_std: standard deviation of the initial latent codes.
-        rest_anchor: ``"none"`` (the atlas gives absolute rest positions) or ``"joint"`` (positions
-            relative to the category's anchor joint of the rest body, ``dmap.isp.anchor``).
+        rest_anchor: ``"joint"`` (positions relative to the category's anchor joint of the rest
+            body, ``dmap.isp.anchor``: bodies differ in height by tens of centimetres, which absolute
+            positions cannot follow) or ``"none"`` (the atlas gives absolute rest positions, as in
+            ``disp-v1``/``disp-v2``; a stored config without the key is read as ``"none"``).
     """
 
     latent_dim: int = 32
@@ -85,7 +87,7 @@ class ISPConfig:
     conditioning: str = "per_category"
     category_embedding_dim: int = 8
     latent_init_std: float = 0.01
-    rest_anchor: str = "none"
+    rest_anchor: str = "joint"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "label_names", tuple(self.label_names))
@@ -122,12 +124,13 @@ class ISPConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ISPConfig":
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``. A config stored before
+        ``rest_anchor`` existed has absolute rest positions (``"none"``)."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"ISPConfig: unknown keys {sorted(unknown)}")
-        return cls(**d)
+        return cls(**{"rest_anchor": "none", **d})
 
 
 class FourierEncoding(nn.Module):

@@ -32,25 +32,33 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Literal
+from typing import Any, Iterator
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from dmap._settings import Choice, nested
 from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
 from dmap.train.data import truncate_log
 from dmap.diffusion.unet import (CONFIG_FILE, WEIGHTS_FILE, DenoiserModel, UNetConfig,
                                  load_state_dict_checked, save_denoiser)
 
-__all__ = ["TrainConfig", "TrainResult", "train_diffusion", "EMA_FILE", "CHECKPOINT_DIR"]
+__all__ = ["Objective", "TrainConfig", "TrainResult", "train_diffusion", "EMA_FILE", "CHECKPOINT_DIR"]
 
 CHECKPOINT_DIR = "checkpoint"
 EMA_FILE = "ema.safetensors"
 OPTIMIZER_FILE = "optimizer.pt"
 STATE_FILE = "state.json"
 LOG_FILE = "loss.jsonl"
+
+
+class Objective(Choice):
+    """What the network learns: the noise (a DDPM) or ``x_0`` in one pass (regression)."""
+
+    epsilon = "epsilon"
+    regression = "regression"
 
 
 @dataclass
@@ -85,9 +93,9 @@ class TrainConfig:
     warmup_steps: int = 100
     grad_clip: float | None = 1.0
     ema_decay: float | None = 0.999
-    objective: Literal["epsilon", "regression"] = "epsilon"
+    objective: Objective = Objective.epsilon
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
-    checkpoint_every: int = 500
+    checkpoint_every: int = 250
     log_every: int = 10
     seed: int = 0
     num_workers: int = 0
@@ -95,16 +103,20 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        if isinstance(self.schedule, dict):
-            self.schedule = ScheduleConfig(**self.schedule)
-        if self.objective not in ("epsilon", "regression"):
-            raise ValueError(f"TrainConfig: objective {self.objective!r} not in ['epsilon', 'regression']")
+        self.schedule = nested(ScheduleConfig, self.schedule)
+        self.betas = tuple(float(b) for b in self.betas)
+        try:
+            self.objective = Objective(self.objective)
+        except ValueError:
+            raise ValueError(f"TrainConfig: objective {self.objective!r} not in ['epsilon', 'regression']") from None
         if self.steps < 0 or self.batch_size < 1:
             raise ValueError("TrainConfig: steps must be >= 0 and batch_size >= 1")
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dictionary."""
-        return dataclasses.asdict(self)
+        """JSON-ready dictionary of these training settings (a task's settings that extend them, such as
+        ``dmap.train.settings.PriorTask``, keep their own fields out)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(TrainConfig)}  # not a subclass's own
+        return dict(d, objective=self.objective.value, schedule=self.schedule.to_dict(), betas=list(self.betas))
 
 
 @dataclass
@@ -239,7 +251,7 @@ def train_diffusion(
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas),
                                   weight_decay=cfg.weight_decay)
     schedule = NoiseSchedule(cfg.schedule) if cfg.objective == "epsilon" else None
-    meta = {"objective": cfg.objective, "schedule": cfg.schedule.to_dict(), "train": cfg.to_dict(),
+    meta = {"objective": cfg.objective.value, "schedule": cfg.schedule.to_dict(), "train": cfg.to_dict(),
             **(metadata or {})}
 
     step = 0

@@ -70,7 +70,7 @@ class ISPGarment:
     rest_anchor: np.ndarray | None = None
 
 
-@dataclass(frozen=True)
+@dataclass
 class ISPTrainConfig:
     """Training hyper-parameters.
 
@@ -132,8 +132,13 @@ class ISPTrainConfig:
     init_from: str | None = None
     atlas_only: bool = False
     log_every: int = 50
-    checkpoint_every: int = 1000
+    checkpoint_every: int = 500
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        if isinstance(self.model, dict):
+            self.model = ISPConfig(**self.model)
+        self.boundary_sigmas = tuple(float(s) for s in self.boundary_sigmas)
 
 
 def garment_positions_stats(dataset: Sequence[ISPGarment], categories: Sequence[str]

@@ -54,7 +54,8 @@ def trained(dataset, tmp_path_factory):
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("isp")
     cfg = ISPTrainConfig(
-        model=ISPConfig(latent_dim=8, width=64, depth=3, num_frequencies=4, label_names=LABELS),
+        model=ISPConfig(latent_dim=8, width=64, depth=3, num_frequencies=4, label_names=LABELS,
+                        rest_anchor="none"),
         steps=300, garments_per_step=4, points_per_garment=512, atlas_points_per_garment=128,
         pool_size=4096, lr_net=3e-3, lr_latent=1e-2, log_every=100, progress=False)
     model = train_isp(dataset, cfg, out, resume=False)
@@ -423,7 +424,8 @@ def test_init_from_copies_the_networks(trained, dataset, tmp_path):
     new = train_isp(dataset, cfg, tmp_path / "run")
     for name, t in model.state_dict().items():
         assert torch.equal(new.state_dict()[name], t), name
-    small = ISPTrainConfig(model=ISPConfig(latent_dim=8, width=16, depth=3, num_frequencies=4, label_names=LABELS),
+    small = ISPTrainConfig(model=ISPConfig(latent_dim=8, width=16, depth=3, num_frequencies=4, label_names=LABELS,
+                                           rest_anchor="none"),
                            steps=0, init_from=str(src), progress=False)
     with pytest.raises(ConfigError, match="does not fit this model"):
         train_isp(dataset, small, tmp_path / "run2")

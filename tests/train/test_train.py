@@ -17,12 +17,12 @@ from conftest import REPO, script
 
 FIXTURE = REPO / "tests" / "fixtures" / "synth"
 
-TINY_ISP = ["isp.width=32", "isp.depth=2", "isp.pool_size=256", "isp.points_per_garment=64",
+TINY_ISP = ["isp.model.width=32", "isp.model.depth=2", "isp.pool_size=256", "isp.points_per_garment=64",
             "isp.atlas_points_per_garment=32", "isp.extra_patterns_per_category=1", "isp.log_every=1",
-            "isp.iou_garments_per_category=2", "data.uv_resolution=16", "progress=false", "threads=1"]
-TINY_PRIOR = ["prior.block_out_channels=[8,16]", "prior.norm_num_groups=8", "prior.attention_head_dim=4",
+            "isp.iou_garments_per_category=2", "data.uv_resolution=16", "isp.progress=false", "threads=1"]
+TINY_PRIOR = ["prior.unet.block_out_channels=[8,16]", "prior.unet.norm_num_groups=8", "prior.unet.attention_head_dim=4",
               "prior.batch_size=2", "prior.log_every=1", "data.uv_resolution=16", "data.split=all",
-              "progress=false", "threads=1"]
+              "prior.progress=false", "threads=1"]
 
 
 def train(argv, capsys=None):
@@ -47,9 +47,9 @@ def runs(tmp_path_factory):
     """An ISP run and a prior run of 2 steps each on the fixture."""
     root = tmp_path_factory.mktemp("runs")
     isp, prior = root / "isp", root / "prior"
-    code, _ = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=2", *TINY_ISP])
+    code, _ = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "isp.steps=2", *TINY_ISP])
     assert code == 0
-    code, _ = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "steps=2", *TINY_PRIOR])
+    code, _ = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "prior.steps=2", *TINY_PRIOR])
     assert code == 0
     return isp, prior
 
@@ -77,7 +77,7 @@ def test_isp_run_folder(runs):
 def test_isp_resume_continues_the_step_counter(runs, tmp_path, capsys):
     isp = tmp_path / "isp"
     shutil.copytree(runs[0], isp)
-    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=3", *TINY_ISP], capsys)
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "isp.steps=3", *TINY_ISP], capsys)
     assert code == 0, err
     assert "steps 2 -> 3" in err
     assert "no train sample of category 'skirt'" in err
@@ -91,7 +91,7 @@ def test_isp_resume_drops_steps_logged_after_the_checkpoint(runs, tmp_path, caps
     shutil.copytree(runs[0], isp)
     with (isp / "losses.jsonl").open("a") as f:  # an interrupted run's line after checkpoint step 2
         f.write(json.dumps({"step": 3, "loss": 1.0, "elapsed_s": 999.0}) + "\n")
-    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=3", *TINY_ISP], capsys)
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "isp.steps=3", *TINY_ISP], capsys)
     assert code == 0, err
     assert steps_logged(isp / "losses.jsonl") == [1, 2, 3]
     assert json.loads((isp / "losses.jsonl").read_text().splitlines()[-1])["elapsed_s"] < 999.0
@@ -101,7 +101,7 @@ def test_prior_run_and_resume(runs, tmp_path, capsys):
     prior = tmp_path / "prior"
     shutil.copytree(runs[1], prior)
     assert json.loads((prior / "checkpoint" / "state.json").read_text())["step"] == 2
-    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "steps=3", *TINY_PRIOR], capsys)
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "prior.steps=3", *TINY_PRIOR], capsys)
     assert code == 0, err
     assert json.loads((prior / "checkpoint" / "state.json").read_text())["step"] == 3
     assert steps_logged(prior / "loss.jsonl") == [1, 2, 3]
@@ -109,7 +109,7 @@ def test_prior_run_and_resume(runs, tmp_path, capsys):
     assert meta["uv_resolution"] == 16 and len(meta["normaliser"]["scale"]) == 4
     assert meta["frame"] == "body"  # the default frame of a new prior run
     # A run keeps its frame: resuming it in the other frame is refused in one line.
-    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "steps=4", "prior.frame=world",
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={prior}", "prior.steps=4", "prior.frame=world",
                        *TINY_PRIOR], capsys)
     assert code == 2 and "trained in the body frame" in err and len(err.strip().splitlines()) == 1, err
     assert json.loads((prior / "checkpoint" / "state.json").read_text())["step"] == 3
@@ -120,7 +120,7 @@ def test_residual_prior_run(tmp_path, capsys):
     from dmap.train.data import residual_maps, select_samples, skinned_rest_maps, uv_maps
 
     out = tmp_path / "res"
-    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=2", "prior.target=residual",
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "prior.steps=2", "prior.target=residual",
                        *TINY_PRIOR], capsys)
     assert code == 0, err
     meta = json.loads((out / "checkpoint" / "config.json").read_text())["metadata"]
@@ -140,12 +140,12 @@ def test_residual_prior_run(tmp_path, capsys):
         encoded = np.abs(cells - np.asarray(norm["centre"][c])) / norm["scale"][c]
         assert encoded.max() == pytest.approx(1 / 1.5, rel=1e-4)  # the wider margin of a residual prior
     # resumed as a position prior: refused in one line; resumed as it was: continues
-    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", *TINY_PRIOR], capsys)
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "prior.steps=3", *TINY_PRIOR], capsys)
     assert code == 2 and "prior.target=residual" in err and len(err.strip().splitlines()) == 1, err
-    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", "prior.target=residual",
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "prior.steps=3", "prior.target=residual",
                        "prior.skin_k=4", *TINY_PRIOR], capsys)
     assert code == 2 and "prior.skin_k=8 prior.skin_smoothing=50" in err and len(err.strip().splitlines()) == 1, err
-    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "steps=3", "prior.target=residual",
+    code, err = train(["task=prior", f"data.root={FIXTURE}", f"out_dir={out}", "prior.steps=3", "prior.target=residual",
                        *TINY_PRIOR], capsys)
     assert code == 0, err
     assert steps_logged(out / "loss.jsonl") == [1, 2, 3]
@@ -154,7 +154,7 @@ def test_residual_prior_run(tmp_path, capsys):
 def test_resume_false_starts_afresh(runs, tmp_path, capsys):
     isp = tmp_path / "isp"
     shutil.copytree(runs[0], isp)
-    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "steps=1", "resume=false",
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={isp}", "isp.steps=1", "resume=false",
                        *TINY_ISP], capsys)
     assert code == 0, err
     assert steps_logged(isp / "losses.jsonl") == [1]
@@ -232,7 +232,7 @@ def test_bundle_takes_a_part_from_another_bundle(runs, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv,needle", [
     (["task=paint"], "unknown task"),
-    (["task=isp", f"data.root={FIXTURE}", "steps=abc"], "wrong type for steps"),
+    (["task=isp", f"data.root={FIXTURE}", "isp.steps=abc"], "wrong type for isp.steps"),
     (["task=prior", f"data.root={FIXTURE}", "prior.batch_size=1.5"], "wrong type for prior.batch_size"),
     (["task=isp"], "missing required value data.root"),
     ([], "missing required value task"),
@@ -240,11 +240,11 @@ def test_bundle_takes_a_part_from_another_bundle(runs, tmp_path, capsys):
     (["task=bundle"], "bundle.isp_run"),
     (["task=bundle", "bundle.isp_run=a", "bundle.isp_bundle=b"], "not both"),
     (["task=bundle", "bundle.prior_run=a", "bundle.prior_bundle=b"], "not both"),
-    (["task=prior", f"data.root={FIXTURE}", "prior.frame=camera"], "prior.frame must be world or body"),
-    (["task=prior", f"data.root={FIXTURE}", "prior.target=offsets"], "prior.target must be one of position, residual"),
+    (["task=prior", f"data.root={FIXTURE}", "prior.frame=camera"], "unknown prior.frame: Invalid value 'camera'"),
+    (["task=prior", f"data.root={FIXTURE}", "prior.target=offsets"], "unknown prior.target: Invalid value 'offsets'"),
     (["task=prior", f"data.root={FIXTURE}", "prior.target=residual", "prior.frame=world"], "needs prior.frame=body"),
     (["task=isp", f"data.root={FIXTURE}", "isp.atlas_jitter=1.5"], "isp.atlas_jitter must be in [0, 1]"),
-    (["task=isp", f"data.root={FIXTURE}", "isp.rest_anchor=pelvis"], "rest_anchor must be 'none' or 'joint'"),
+    (["task=isp", f"data.root={FIXTURE}", "isp.model.rest_anchor=pelvis"], "rest_anchor must be 'none' or 'joint'"),
     (["task=isp", f"data.root={FIXTURE}", "isp.init_from=/nonexistent/isp.safetensors"], "isp.init_from"),
 ])
 def test_bad_override_one_line_writes_nothing(argv, needle, tmp_path, monkeypatch, capsys):
@@ -307,11 +307,32 @@ def test_sample_list_trains_on_the_samples_of_another_run(runs, tmp_path, capsys
     isp, _ = runs
     frozen = json.loads((isp / "run.json").read_text())["samples"]["items"]
     out = tmp_path / "again"
-    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={out}", "steps=1", "data.split=all",
+    code, err = train(["task=isp", f"data.root={FIXTURE}", f"out_dir={out}", "isp.steps=1", "data.split=all",
                        f"data.sample_list={isp / 'run.json'}", *TINY_ISP], capsys)
     assert code == 0, err
     assert json.loads((out / "run.json").read_text())["samples"]["items"] == frozen   # not split=all
-    code, err = train(["task=isp", f"data.root={tmp_path}", f"out_dir={tmp_path / 'x'}", "steps=1",
+    code, err = train(["task=isp", f"data.root={tmp_path}", f"out_dir={tmp_path / 'x'}", "isp.steps=1",
                        f"data.sample_list={isp / 'run.json'}", *TINY_ISP], capsys)
     assert code == 1 and "are not in data.root" in err.strip().splitlines()[-1]
     assert not (tmp_path / "x").exists()
+
+
+def test_tasks_run_without_hydra(runs, tmp_path):
+    """dmap.train.tasks.run_task takes settings built in Python: the task table needs no Hydra."""
+    from dataclasses import replace
+
+    from dmap.disp.bundle import open_bundle
+    from dmap.train.settings import DataSettings, ISPTask, Task, TrainSettings
+    from dmap.train.tasks import TASKS, run_task
+
+    assert set(TASKS) == set(Task)
+    isp = ISPTask(steps=1, pool_size=256, points_per_garment=64, atlas_points_per_garment=32,
+                  extra_patterns_per_category=1, iou_garments_per_category=2, progress=False)
+    isp = replace(isp, model=replace(isp.model, width=32, depth=2))
+    s = TrainSettings(task=Task.isp, out_dir=str(tmp_path / "isp"), threads=1,
+                      data=DataSettings(root=str(FIXTURE), uv_resolution=16), isp=isp)
+    metrics = run_task(s)
+    assert metrics["step"] == 1 and (tmp_path / "isp" / "run.json").is_file()
+    out = run_task(TrainSettings(task=Task.bundle, out_dir=str(tmp_path / "b"),
+                                 bundle=replace(TrainSettings().bundle, isp_run=str(runs[0]))))
+    assert open_bundle(out).manifest["contains"] == ["isp"]
