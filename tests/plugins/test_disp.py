@@ -12,7 +12,7 @@ import pytest
 
 from dmap.errors import ConfigError, InputError, ModelFileError, NumericalError
 from dmap.types import CATEGORIES, GarmentMeshData
-from tiny_bundle import build_tiny_bundle, fixture_samples
+from tiny_bundle import fixture_samples, tiny_bundle
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "synth"
 R = 32  # UV resolution of the tiny bundle
@@ -44,11 +44,9 @@ def _make(config):
 
 
 @pytest.fixture(scope="module")
-def bundle(tmp_path_factory):
+def bundle():
     """A DISP bundle at R = 32 (tests/tiny_bundle.py), its normaliser in prior/normaliser.json."""
-    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-tiny",
-                             tmp_path_factory.mktemp("disp_work"), R, isp_steps=150, isp_width=64,
-                             isp_depth=3, prior_channels=(16, 32), normaliser_file=True)
+    return tiny_bundle(R, isp_steps=150, isp_width=64, isp_depth=3, prior_channels=(16, 32), normaliser_file=True)
 
 
 @pytest.fixture(scope="module")
@@ -113,10 +111,9 @@ def test_end_to_end_through_the_pipeline(registry, bundle, category):
 
 
 @pytest.fixture(scope="module")
-def body_frame_bundle(tmp_path_factory):
+def body_frame_bundle():
     """A tiny bundle whose prior works in the body frame (metadata frame=body)."""
-    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-body", tmp_path_factory.mktemp("disp_b"),
-                             R, isp_steps=60, frame="body")
+    return tiny_bundle(R, isp_steps=60, frame="body")
 
 
 def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
@@ -142,10 +139,9 @@ def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
 
 
 @pytest.fixture(scope="module")
-def residual_bundle(tmp_path_factory):
+def residual_bundle():
     """A tiny bundle whose prior models U minus the skinned rest garment (target=residual)."""
-    return build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-res", tmp_path_factory.mktemp("disp_r"),
-                             R, isp_steps=60, frame="body", target="residual")
+    return tiny_bundle(R, isp_steps=60, frame="body", target="residual")
 
 
 @pytest.mark.parametrize("which", ["world", "body", "residual"])
@@ -214,15 +210,14 @@ def test_residual_prior_returns_positions_and_checks_its_metadata(registry, resi
     _one_line(exc)
 
 
-def test_anchored_isp_places_the_rest_garment_on_the_body(tmp_path_factory):
+def test_anchored_isp_places_the_rest_garment_on_the_body():
     """An ISP with rest_anchor=joint puts G_rest at the body's anchor joint and needs the body."""
     import dataclasses
 
     from dmap.evaluate import observe_with_oracles
     from dmap.isp.anchor import rest_anchor_point
 
-    b = build_tiny_bundle(tmp_path_factory.mktemp("bundles") / "disp-anchor", tmp_path_factory.mktemp("disp_a"),
-                          R, isp_steps=40, rest_anchor="joint")
+    b = tiny_bundle(R, isp_steps=40, rest_anchor="joint")
     prior = _make(_fast_config(b))
     s = _samples()[2]                                          # a shirt
     obs = observe_with_oracles([s], R, True)[0]
