@@ -211,11 +211,11 @@ def check_implementation(stage: str, impl: Any, where: str | None = None) -> Non
             continue
         problem = _call_problem(expected, actual)
         if problem:
-            raise PluginError(f"{where}: {cls}.{method_name}{actual} cannot be called as {call}: {problem}")
+            raise PluginError(f"{where}: {cls}.{method_name}{_call_text(actual)} cannot be called as {call}: {problem}")
 
 
 def _call_text(sig: inspect.Signature) -> str:
-    """``(a, b, *, c)``: the parameter names of a protocol method, without annotations."""
+    """``(a, b, *, c)``: the parameter names of a signature, without annotations and defaults."""
     return str(sig.replace(parameters=[p.replace(annotation=p.empty, default=p.empty) for p in sig.parameters.values()],
                            return_annotation=inspect.Signature.empty))
 
