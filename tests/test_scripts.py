@@ -80,8 +80,8 @@ def test_mesh_quality_study(bundle, tmp_path):
     out = tmp_path / "quality.json"
     summary = script.main(["--data", str(FIXTURE), "--split", "all", "--per-category", "1",
                            "--categories", "skirt", "shirt", "--json", str(out), "--",
-                           "garment_prior=disp", f"garment_prior.weights={bundle}", "garment_prior.iterations=8",
-                           "garment_prior.grid_resolution=24", "garment_prior.steps=2", "garment_prior.threads=1",
+                           "garment_prior=disp", f"garment_prior.weights={bundle}", "garment_prior.latent_fit.iterations=8",
+                           "garment_prior.grid_resolution=24", "garment_prior.sampler.num_steps=2", "garment_prior.threads=1",
                            f"pipeline.uv_resolution={R}"])
     assert json.loads(out.read_text())["split"] == "all"
     assert set(summary["per_category"]) == {"skirt", "shirt"}
