@@ -151,8 +151,13 @@ def test_wrong_inputs_give_one_line_errors():
         predict_back_normals(net, small, body, "skirt")
     bad = np.array(normals.front)
     bad[0, 60, 60] = np.nan
-    with pytest.raises(InputError, match="front normals contains NaN"):
+    with pytest.raises(InputError, match="NormalMaps.front contains NaN"):  # the stage type refuses it
         predict_back_normals(net, replace(normals, front=bad), body, "skirt")
+    depth = np.array(body.depth_back)
+    depth[50, 50] = np.inf  # and the packing itself, for callers that bypass the types
+    with pytest.raises(InputError, match="body depth \\(back\\) contains NaN or infinite"):
+        C.back_normal_conditions(normals.front, normals.front_mask, body.part_seg_front, body.depth_front,
+                                 body.part_seg_back, depth)
 
 
 @pytest.mark.parametrize("diffusion", [False, True])
@@ -188,3 +193,28 @@ def test_onnx_models_that_break_the_contract_are_refused(tmp_path):
                       output_names=["normals"], dynamo=False)
     with pytest.raises(ModelFileError, match="unexpected input 'image'"):
         OnnxImageNetwork(other, "back_normal_model", 8, 4)
+
+
+def test_dmap_export_writes_checked_onnx_files(tmp_path, cli_env):
+    import json
+    import subprocess
+
+    from conftest import script
+    from dmap.diffusion.unet import save_denoiser
+
+    bundle = tmp_path / "bundle"
+    save_denoiser(_tiny_unet("back_normals"), bundle / "back_normals")
+    save_denoiser(_tiny_unet("mapping", diffusion=True), bundle / "mapping")
+    out = tmp_path / "onnx"
+    run = subprocess.run([script("dmap-export"), f"image_models={bundle}", f"out_dir={out}"], env=cli_env,
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    record = json.loads((out / "export.json").read_text())
+    assert set(record) == {"back_normals.onnx", "mapping.onnx"}
+    assert all(r["parity"] < 1e-4 and len(r["sha256"]) == 64 for r in record.values())
+    from dmap.mapping.onnx_network import OnnxImageNetwork
+
+    assert OnnxImageNetwork(out / "mapping.onnx", "mapping_model", 12, 8).in_channels == 8  # diffusion
+    bad = subprocess.run([script("dmap-export"), f"image_models={tmp_path / 'none'}"], env=cli_env,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and bad.stderr.count("\n") == 1 and "not found" in bad.stderr
