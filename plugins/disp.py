@@ -58,7 +58,8 @@ class DISPConfig(DISPSettings):
 
 
 def _make_disp(config: Any) -> Any:
-    from dmap.disp.prior import DISPPrior, set_threads
+    from dmap._torch import set_threads
+    from dmap.disp.prior import DISPPrior
 
     config = nested(DISPConfig, config)  # a DISPConfig, or a mapping (DictConfig) of its fields
     set_threads(config.threads)

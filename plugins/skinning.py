@@ -68,8 +68,8 @@ class IspSkinningPrior:
         self.smoothing = int(config.smoothing)
         self.isp = None
         if config.rest_from == RestSource.isp:
+            from dmap._torch import set_threads
             from dmap.disp.bundle import load_isp_weights
-            from dmap.disp.prior import set_threads
 
             set_threads(config.threads)
             self.isp = load_isp_weights(config.weights, "cpu")

@@ -325,7 +325,7 @@ def run_task(s: TrainSettings, cfg_yaml: str = "") -> Any:
     Raises:
         ConfigError: an invalid setting (one line), before anything is written.
     """
-    from dmap.disp.prior import set_threads
+    from dmap._torch import set_threads
 
     validate(s)
     if s.task == Task.prior:
