@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from dmap.hookspecs import hookimpl
-from dmap.mapping.predict import MappingSettings, SamplingSettings
+from dmap.mapping.settings import MappingSettings, SamplingSettings
 
 DEFAULT_BUNDLE = "builtin://weights/mapping-v1"
 

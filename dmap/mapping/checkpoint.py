@@ -18,10 +18,15 @@ def resolve_weights(location: str) -> Path:
     """An asset URI (``builtin://...``) or a path, as an existing folder."""
     from dmap.registry import resolve_asset
 
-    path = Path(resolve_asset(location)) if "://" in location else Path(location)
+    from dmap.errors import ConfigError
+
+    hint = "train them with dmap-train task=back_normals|mapping or give weights=<checkpoint folder>"
+    try:
+        path = Path(resolve_asset(location)) if "://" in location else Path(location)
+    except ConfigError:
+        raise ModelFileError(f"image-model weights {location} are not shipped with this install; {hint}") from None
     if not path.exists():
-        raise ModelFileError(f"image-model weights {location} not found; train them with dmap-train "
-                             "task=back_normals|mapping or give weights=<checkpoint folder>")
+        raise ModelFileError(f"image-model weights {location} not found; {hint}")
     return path
 
 

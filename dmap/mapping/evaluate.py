@@ -21,7 +21,8 @@ from typing import Any, Callable
 import numpy as np
 
 from dmap.mapping import conditions as C
-from dmap.mapping.predict import ImageNetwork, MappingSettings, SamplingSettings, _body_order_projection, run_network
+from dmap.mapping.predict import ImageNetwork, body_order_projection, run_network
+from dmap.mapping.settings import MappingSettings, SamplingSettings
 from dmap.types import CATEGORIES
 
 METRICS = ("back_normal_mean_deg", "back_normal_median_deg", "back_mask_iou", "uv_error", "side_accuracy",
@@ -57,7 +58,7 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: ImageNet
         nb_pred, mb_pred = n_b, m_b
     if mapping_net is not None:
         cond, _ = C.mapping_conditions(n_f, m_f, nb_pred, mb_pred, parts[0], bd[0], parts[1], bd[1], ref)
-        project = _body_order_projection(cond, mapping.body_gap) if mapping.body_order else None
+        project = body_order_projection(cond, mapping.body_gap) if mapping.body_order else None
         pred = C.decode_mapping(run_network(mapping_net, cond, category, mapping.sampling, project),
                                 m_f, mb_pred, ref)
         uv_err, side_ok, d_err = [], [], []

@@ -13,7 +13,7 @@ diffusion variant on ``x_0`` at every step, so the remaining steps stay consiste
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -21,6 +21,7 @@ import torch
 
 from dmap.errors import InputError
 from dmap.mapping import conditions as C
+from dmap.mapping.settings import MappingSettings, SamplingSettings
 from dmap.types import BodyEstimate, MappingOutput, NormalMaps, category_index
 
 
@@ -56,36 +57,6 @@ class TorchImageNetwork:
     @torch.no_grad()
     def __call__(self, x_t, t, cond, category):
         return self.model(x_t, t, cond, category)
-
-
-@dataclass
-class SamplingSettings:
-    """How a diffusion image model is sampled (ignored by regression networks).
-
-    Attributes:
-        num_steps: DDIM steps.
-        eta: DDIM stochasticity.
-        seed: seed of the initial noise.
-    """
-
-    num_steps: int = 20
-    eta: float = 0.0
-    seed: int = 0
-
-
-@dataclass
-class MappingSettings:
-    """Inference settings of the mapping model.
-
-    Attributes:
-        body_order: keep the predicted garment depth in front of the body (see the module docstring).
-        body_gap: minimum distance (m) of the garment in front of the body where it is enforced.
-        sampling: diffusion sampling settings.
-    """
-
-    body_order: bool = True
-    body_gap: float = 0.0
-    sampling: SamplingSettings = field(default_factory=SamplingSettings)
 
 
 def check_image_size(net: ImageNetwork, shape: tuple[int, int], what: str) -> None:
@@ -150,7 +121,7 @@ def predict_back_normals(net: ImageNetwork, normals: NormalMaps, body: BodyEstim
     return replace(normals, back=back, back_mask=back_mask)
 
 
-def _body_order_projection(cond: np.ndarray, gap: float):
+def body_order_projection(cond: np.ndarray, gap: float):
     """``x0 -> x0`` with the encoded garment depth clamped in front of the encoded body depth."""
     layout = C.MAPPING_COND_NAMES
     out = []
@@ -180,7 +151,7 @@ def predict_mapping(net: ImageNetwork, normals: NormalMaps, body: BodyEstimate, 
     cond, ref = C.mapping_conditions(np.asarray(normals.front), mf, np.asarray(normals.back), mb,
                                      np.asarray(body.part_seg_front), np.asarray(body.depth_front),
                                      np.asarray(body.part_seg_back), np.asarray(body.depth_back))
-    project = _body_order_projection(cond, s.body_gap) if s.body_order else None
+    project = body_order_projection(cond, s.body_gap) if s.body_order else None
     pred = run_network(net, cond, category, s.sampling, project)
     out = C.decode_mapping(pred, mf, mb, ref)
     return MappingOutput(out["coords_front"], out["coords_back"], out["depth_front"], out["depth_back"],
