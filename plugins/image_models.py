@@ -98,7 +98,7 @@ def _load(weights: str, stage: str, cond_channels: int, out_channels: int, threa
 
 
 class BackNormalModel:
-    """N_B from an :class:`~dmap.mapping.predict.ImageNetwork` (torch or ONNX)."""
+    """N_B from a :class:`~dmap.diffusion.denoiser.Denoiser` (torch or ONNX)."""
 
     def __init__(self, cfg: BackNormalTorchConfig | BackNormalOnnxConfig) -> None:
         from dmap.mapping import conditions as C
@@ -114,7 +114,7 @@ class BackNormalModel:
 
 
 class MappingModel:
-    """C and D^g from an :class:`~dmap.mapping.predict.ImageNetwork` (torch or ONNX)."""
+    """C and D^g from a :class:`~dmap.diffusion.denoiser.Denoiser` (torch or ONNX)."""
 
     def __init__(self, cfg: MappingTorchConfig | MappingOnnxConfig) -> None:
         from dmap.mapping import conditions as C

@@ -8,17 +8,23 @@ network's ``eps`` *with its graph* and a correction of ``x_{t-1}``:
     x_{t-1} <- step(eps_theta(x_t, t), x_t) - guidance(x_t, t, eps, alpha_bar_t)
 
 where the guidance callback returns ``rho * grad_{x_t} L`` (see :mod:`dmap.diffusion.guidance`).
+
+The network is any :class:`~dmap.diffusion.denoiser.Denoiser` (torch or onnxruntime; a torch
+``DenoiserModel`` is wrapped as :class:`~dmap.diffusion.denoiser.TorchDenoiser`). Guidance that
+differentiates through the network (``requires_model_grad``, the exact mode) needs a differentiable
+one; the Jacobian-free mode runs with any.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Callable, Protocol, runtime_checkable
 
 import torch
-from torch import nn
 
+from dmap.diffusion.denoiser import Denoiser, as_denoiser
 from dmap.diffusion.schedule import NoiseSchedule
 from dmap.diffusion.settings import SamplerConfig, SamplerKind
+from dmap.errors import ConfigError
 
 __all__ = ["SamplerConfig", "Guidance", "sample", "predict_regression"]
 
@@ -51,7 +57,7 @@ class Guidance(Protocol):
         ...
 
 
-def _eval_model(model: nn.Module, x: torch.Tensor, t: int, cond, category, with_grad: bool):
+def _eval_model(model: Denoiser, x: torch.Tensor, t: int, cond, category, with_grad: bool):
     if with_grad:
         x = x.detach().requires_grad_(True)
         with torch.enable_grad():
@@ -62,7 +68,7 @@ def _eval_model(model: nn.Module, x: torch.Tensor, t: int, cond, category, with_
 
 
 def sample(
-    model: nn.Module,
+    model: Denoiser | Any,
     shape: tuple[int, int, int, int] | None = None,
     *,
     schedule: NoiseSchedule | None = None,
@@ -74,19 +80,22 @@ def sample(
     x_T: torch.Tensor | None = None,
     x_start: torch.Tensor | None = None,
     strength: float = 1.0,
+    x0_constraint: Callable[[torch.Tensor], torch.Tensor] | None = None,
     progress: bool = False,
 ) -> torch.Tensor:
     """Draw samples ``x_0`` from ``model`` by reverse diffusion.
 
     Args:
-        model: ``model(x_t, t, cond, category) -> eps`` (a :class:`~dmap.diffusion.unet.DenoiserModel`).
+        model: ``model(x_t, t, cond, category) -> eps``: a :class:`~dmap.diffusion.denoiser.Denoiser`,
+            or a :class:`~dmap.diffusion.unet.DenoiserModel` (run as a ``TorchDenoiser``).
         shape: ``(B, C, H, W)`` of the sample; defaults to ``x_T.shape``, or to
-            ``(cond.shape[0], model.config.in_channels, *cond.shape[2:])`` for a conditional model.
+            ``(cond.shape[0], model.in_channels, *cond.shape[2:])`` for a conditional model.
         schedule: The training noise schedule (default: 1000 linear steps).
         sampler: Sampler settings (default: :class:`~dmap.diffusion.settings.SamplerConfig`'s).
         cond: Conditions ``(B, Cc, H, W)`` concatenated with ``x_t`` by the model, or ``None``.
         category: Garment category, an int or a ``(B,)`` long tensor, for class-conditioned models.
-        guidance: Optional guidance callback (see :class:`Guidance`).
+        guidance: Optional guidance callback (see :class:`Guidance`); one that
+            ``requires_model_grad`` needs a differentiable denoiser.
         generator: Random generator for the initial noise and the stochastic steps.
         x_T: Initial noise ``(B, C, H, W)``; drawn from ``generator`` when ``None``.
         x_start: A clean starting guess ``x_0`` ``(B, C, H, W)`` for partial reverse diffusion
@@ -95,22 +104,33 @@ def sample(
             and only the sampler steps from ``t0`` down run. ``None``: start from pure noise.
         strength: Fraction of the schedule to run when ``x_start`` is given (1 = all of it, i.e.
             ``x_start`` barely matters; 0.3 = keep most of it). Ignored without ``x_start``.
+        x0_constraint: Optional ``x_0 (B, C, H, W) -> x_0`` (e.g. a depth order): at every step the
+            ``x_0`` that ``eps`` implies is constrained and the step taken with the ``eps`` of the
+            constrained ``x_0``, so the remaining steps stay consistent with it.
         progress: Show a tqdm bar.
 
     Returns:
         The final sample ``x_0`` ``(B, C, H, W)``, detached, in the network's normalised space.
+
+    Raises:
+        ConfigError: guidance that differentiates through the network with a denoiser that is not
+            differentiable (an ONNX model).
     """
     from tqdm.auto import tqdm
 
     schedule = schedule or NoiseSchedule()
     sampler = sampler or SamplerConfig()
-    param = next(model.parameters())
-    device, dtype = param.device, param.dtype
+    model = as_denoiser(model)
+    device, dtype = model.device, model.dtype
+    with_grad = guidance is not None and guidance.requires_model_grad
+    if with_grad and not model.differentiable:
+        raise ConfigError(f"exact guidance differentiates through the denoiser, and {type(model).__name__} is not "
+                          "differentiable; use the Jacobian-free mode (guidance.mode=jacobian_free) or a torch model")
     if x_T is None:
         if shape is None:
             if cond is None:
                 raise ValueError("sample: give shape, x_T or cond")
-            shape = (cond.shape[0], model.config.in_channels, *cond.shape[2:])
+            shape = (cond.shape[0], model.in_channels, *cond.shape[2:])
         x_T = torch.randn(shape, generator=generator, device=generator.device if generator else device,
                           dtype=dtype)
     x = x_T.to(device=device, dtype=dtype)
@@ -131,41 +151,32 @@ def sample(
         ab0 = schedule.alpha_bar(timesteps[0]).to(device=device, dtype=dtype)
         x = ab0.sqrt() * x_start.to(device=device, dtype=dtype) + (1 - ab0).sqrt() * x
     step_kwargs = {"eta": sampler.eta} if sampler.kind == SamplerKind.ddim else {}
-    with_grad = guidance is not None and guidance.requires_model_grad
-    was_training = model.training
-    model.eval()
-    try:
-        for t in tqdm(timesteps, disable=not progress, desc=f"{sampler.kind.value} sampling",
-                      leave=False):
-            x_t, eps = _eval_model(model, x, t, cond, category, with_grad)
-            # diffusers draws the step noise on the generator's device: keep it there and move after.
-            out = scheduler.step(eps.detach(), t, x_t.detach(), generator=generator, **step_kwargs)
-            x_prev = out.prev_sample
-            if guidance is not None:
-                ab = schedule.alpha_bar(t).to(device=device, dtype=dtype)
-                x_prev = x_prev - guidance(x_t, t, eps, ab)
-            x = x_prev.detach()
-    finally:
-        model.train(was_training)
+    for t in tqdm(timesteps, disable=not progress, desc=f"{sampler.kind.value} sampling", leave=False):
+        x_t, eps = _eval_model(model, x, t, cond, category, with_grad)
+        if x0_constraint is not None:
+            eps = schedule.eps_from_x0(x_t.detach(), t, x0_constraint(schedule.x0_from_eps(x_t.detach(), t, eps)))
+        # diffusers draws the step noise on the generator's device: keep it there and move after.
+        out = scheduler.step(eps.detach(), t, x_t.detach(), generator=generator, **step_kwargs)
+        x_prev = out.prev_sample
+        if guidance is not None:
+            ab = schedule.alpha_bar(t).to(device=device, dtype=dtype)
+            x_prev = x_prev - guidance(x_t, t, eps, ab)
+        x = x_prev.detach()
     return x
 
 
 @torch.no_grad()
-def predict_regression(model: nn.Module, cond: torch.Tensor,
+def predict_regression(model: Denoiser | Any, cond: torch.Tensor,
                        category: torch.Tensor | int | None = None) -> torch.Tensor:
-    """Single pass of a regression model (``in_channels == 0``): ``x_0 = f(cond)``.
+    """Single pass of a regression network (``in_channels == 0``): ``x_0 = f(cond)``.
 
     Args:
-        model: A :class:`~dmap.diffusion.unet.DenoiserModel` trained with ``objective="regression"``.
+        model: A :class:`~dmap.diffusion.denoiser.Denoiser` (or a ``DenoiserModel`` trained with
+            ``objective="regression"``).
         cond: Conditions ``(B, Cc, H, W)``.
         category: Garment category for class-conditioned models.
 
     Returns:
         Prediction ``(B, out_channels, H, W)``.
     """
-    was_training = model.training
-    model.eval()
-    try:
-        return model(None, 0, cond, category)
-    finally:
-        model.train(was_training)
+    return as_denoiser(model)(None, 0, cond, category)

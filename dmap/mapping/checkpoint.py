@@ -1,4 +1,4 @@
-"""Loading an image model's checkpoint folder as an :class:`~dmap.mapping.predict.ImageNetwork`.
+"""Loading an image model's checkpoint folder as a :class:`~dmap.diffusion.denoiser.TorchDenoiser`.
 
 A checkpoint folder holds ``config.json`` (the UNet settings and metadata naming the model and its
 channel layout) and ``model.safetensors`` (or ``ema.safetensors`` in a training run's
@@ -39,14 +39,14 @@ def load_image_network(location: str, stage: str, cond_channels: int, out_channe
         cond_channels, out_channels: the layout the stage needs.
 
     Returns:
-        :class:`dmap.mapping.predict.TorchImageNetwork`.
+        :class:`dmap.diffusion.denoiser.TorchDenoiser` over the network, in eval mode.
 
     Raises:
         ModelFileError: missing files, a config of another model, wrong channel counts, or weights
             that do not fit the config.
     """
     from dmap.diffusion.unet import load_denoiser
-    from dmap.mapping.predict import TorchImageNetwork
+    from dmap.diffusion.denoiser import TorchDenoiser
 
     path = resolve_weights(location)
     weights = "model.safetensors"
@@ -66,7 +66,7 @@ def load_image_network(location: str, stage: str, cond_channels: int, out_channe
                              f"nor {out_channels} (diffusion)")
     if cfg.num_class_embeds is None:
         raise ModelFileError(f"{stage} weights {path}: the network has no category embedding")
-    return TorchImageNetwork(model.float())
+    return TorchDenoiser(model.float().eval())
 
 
 def read_metadata(location: str) -> dict:

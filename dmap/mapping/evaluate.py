@@ -20,8 +20,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dmap.diffusion.denoiser import Denoiser
 from dmap.mapping import conditions as C
-from dmap.mapping.predict import ImageNetwork, body_order_projection, run_network
+from dmap.mapping.predict import body_order_projection, run_network
 from dmap.mapping.settings import MappingSettings, SamplingSettings
 from dmap.types import CATEGORIES
 
@@ -34,8 +35,8 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
-def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: ImageNetwork | None,
-                  mapping_net: ImageNetwork | None, mapping: MappingSettings | None = None,
+def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser | None,
+                  mapping_net: Denoiser | None, mapping: MappingSettings | None = None,
                   sampling: SamplingSettings | None = None) -> dict[str, float]:
     """Metrics of one stored view (``ViewDataset.raw``); ``None`` networks use the truth for that stage."""
     mapping = mapping or MappingSettings()
@@ -77,7 +78,7 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: ImageNet
     return out
 
 
-def evaluate_views(dataset: Any, back_net: ImageNetwork | None, mapping_net: ImageNetwork | None,
+def evaluate_views(dataset: Any, back_net: Denoiser | None, mapping_net: Denoiser | None,
                    mapping: MappingSettings | None = None, sampling: SamplingSettings | None = None,
                    progress: bool = True, log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Per-view and per-category metrics over a :class:`dmap.mapping.views.ViewDataset`.

@@ -1,4 +1,4 @@
-"""An image model exported to ONNX, as an :class:`~dmap.mapping.predict.ImageNetwork`.
+"""An image model exported to ONNX, as a :class:`~dmap.diffusion.denoiser.Denoiser` run by onnxruntime.
 
 Contract (``docs/onnx.md``), for a stage with ``Cc`` condition channels and ``C`` output channels at
 ``H x W`` pixels (the channel layouts of :mod:`dmap.mapping.conditions`):
@@ -15,10 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-import torch
-
-from dmap.onnx import OnnxContract, TensorSpec, load_session, run_session
+from dmap.diffusion.denoiser import OnnxDenoiser
+from dmap.onnx import OnnxContract, TensorSpec
 
 
 def image_model_contract(stage: str, cond_channels: int, out_channels: int, diffusion: bool) -> OnnxContract:
@@ -34,26 +32,25 @@ def image_model_contract(stage: str, cond_channels: int, out_channels: int, diff
     return OnnxContract(stage, tuple(inputs), outputs)
 
 
-class OnnxImageNetwork:
-    """Runs an ONNX image model with onnxruntime after checking its contract.
+class OnnxImageNetwork(OnnxDenoiser):
+    """An image model run by onnxruntime after checking it against its stage's contract.
+
+    A model with an input ``x_t`` is a diffusion model (it predicts the noise), one without a
+    regression model (it predicts the target).
 
     Args:
         path: the ``.onnx`` file.
         stage: ``back_normal_model`` or ``mapping_model`` (messages).
         cond_channels, out_channels: the stage's layout.
         threads: onnxruntime intra-op threads (0 = default).
+
+    Raises:
+        ModelFileError: a missing or unreadable file, or a model that does not meet the contract.
     """
 
     def __init__(self, path: str | Path, stage: str, cond_channels: int, out_channels: int, threads: int = 0) -> None:
-        diffusion = self._has_input(path, "x_t")
-        self.contract = image_model_contract(stage, cond_channels, out_channels, diffusion)
-        self.session = load_session(path, self.contract, threads)
-        self.in_channels = out_channels if diffusion else 0
-        self.out_channels, self.cond_channels = out_channels, cond_channels
-        shape = next(i.shape for i in self.session.get_inputs() if i.name == "cond")
-        h, w = shape[2], shape[3]
-        self.sample_size = (h, w) if isinstance(h, int) and isinstance(w, int) else (None, None)
-        self.path = Path(path)
+        contract = image_model_contract(stage, cond_channels, out_channels, self._has_input(path, "x_t"))
+        super().__init__(path, contract, threads)
 
     @staticmethod
     def _has_input(path: str | Path, name: str) -> bool:
@@ -64,19 +61,3 @@ class OnnxImageNetwork:
         except Exception:
             return False  # load_session reports an unreadable file
         return any(i.name == name for i in model.graph.input)
-
-    def __call__(self, x_t, t, cond, category):
-        feeds = {"cond": _np(cond), "category": _np(category).astype(np.int64).reshape(-1)}
-        if self.in_channels:
-            feeds["x_t"] = _np(x_t)
-            feeds["t"] = np.broadcast_to(_np(t).astype(np.int64).reshape(-1), (feeds["cond"].shape[0],))
-        (out,) = run_session(self.session, self.contract, feeds)
-        return torch.from_numpy(np.asarray(out, np.float32))
-
-
-def _np(a) -> np.ndarray:
-    if isinstance(a, torch.Tensor):
-        return a.detach().cpu().numpy()
-    return np.asarray(a)
-
-

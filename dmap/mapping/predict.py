@@ -1,9 +1,9 @@
 """Run an image model on the pipeline's types: back normals N_B (Sec. 4.1) and the mapping (Sec. 4.2).
 
-The network is any :class:`ImageNetwork`: a callable ``(x_t, t, cond, category) -> prediction`` on
-``(B, C, H, W)`` float32 tensors with the attributes below, which both the torch denoiser
-(:class:`dmap.diffusion.unet.DenoiserModel`) and an onnxruntime session wrapper provide. A
-regression network (``in_channels == 0``) is run once; a diffusion network is sampled with DDIM.
+The network is any :class:`~dmap.diffusion.denoiser.Denoiser` (torch, ``TorchDenoiser``, or
+onnxruntime, :class:`dmap.mapping.onnx_network.OnnxImageNetwork`) on ``(B, C, H, W)`` float32 tensors.
+A regression network (``in_channels == 0``) is run once; a diffusion network is sampled with DDIM by
+:func:`dmap.diffusion.sampling.sample`.
 
 Body order (the mapping model): a visible garment pixel lies in front of the body along the view
 axis, so ``D^g <= D^b - gap`` wherever the body renders (both views, each depth measured from its
@@ -14,52 +14,21 @@ diffusion variant on ``x_0`` at every step, so the remaining steps stay consiste
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 import torch
 
+from dmap.diffusion.denoiser import Denoiser
 from dmap.errors import InputError
 from dmap.mapping import conditions as C
 from dmap.mapping.settings import MappingSettings, SamplingSettings
 from dmap.types import BodyEstimate, MappingOutput, NormalMaps, category_index
 
-
-@runtime_checkable
-class ImageNetwork(Protocol):
-    """What the predictors need of a network (torch module or ONNX session wrapper).
-
-    Attributes:
-        in_channels: channels of ``x_t`` (0 for a regression network).
-        out_channels: channels predicted.
-        cond_channels: channels of the conditions.
-        sample_size: ``(H, W)`` the network takes.
-    """
-
-    in_channels: int
-    out_channels: int
-    cond_channels: int
-    sample_size: tuple[int, int]
-
-    def __call__(self, x_t: torch.Tensor | None, t: Any, cond: torch.Tensor, category: Any) -> torch.Tensor:
-        ...
+__all__ = ["check_image_size", "run_network", "predict_back_normals", "body_order_projection", "predict_mapping"]
 
 
-class TorchImageNetwork:
-    """:class:`ImageNetwork` over a :class:`dmap.diffusion.unet.DenoiserModel`."""
-
-    def __init__(self, model: Any) -> None:
-        self.model = model.eval()
-        cfg = model.config
-        self.in_channels, self.out_channels = cfg.in_channels, cfg.out_channels
-        self.cond_channels, self.sample_size = cfg.cond_channels, tuple(cfg.sample_size)
-
-    @torch.no_grad()
-    def __call__(self, x_t, t, cond, category):
-        return self.model(x_t, t, cond, category)
-
-
-def check_image_size(net: ImageNetwork, shape: tuple[int, int], what: str) -> None:
+def check_image_size(net: Denoiser, shape: tuple[int, int], what: str) -> None:
     """One-line error when the observations are not of the network's size."""
     if None in tuple(net.sample_size):  # a graph with free image dimensions takes any size
         return
@@ -69,7 +38,7 @@ def check_image_size(net: ImageNetwork, shape: tuple[int, int], what: str) -> No
                          "(or use a network trained at this size)")
 
 
-def run_network(net: ImageNetwork, cond: np.ndarray, category: str,
+def run_network(net: Denoiser, cond: np.ndarray, category: str,
                 sampling: SamplingSettings | None = None, project: Any = None) -> np.ndarray:
     """The network's ``x_0`` for one image: one pass (regression) or DDIM sampling (diffusion).
 
@@ -88,28 +57,24 @@ def run_network(net: ImageNetwork, cond: np.ndarray, category: str,
     c = torch.from_numpy(np.ascontiguousarray(cond, np.float32))[None]
     cat = torch.tensor([category_index(category)], dtype=torch.long)
     if net.in_channels == 0:
-        x0 = net(None, torch.zeros(1, dtype=torch.long), c, cat)
-        if project is not None:
-            x0 = project(x0)
+        with torch.no_grad():
+            x0 = net(None, torch.zeros(1, dtype=torch.long), c, cat)
+            if project is not None:
+                x0 = project(x0)
         return x0[0].detach().cpu().numpy().astype(np.float32)
-    from dmap.diffusion.schedule import NoiseSchedule
+    from dmap.diffusion.sampling import sample
+    from dmap.diffusion.settings import SamplerConfig
 
     s = sampling or SamplingSettings()
-    schedule = NoiseSchedule()
-    scheduler = schedule.make_scheduler("ddim", timestep_spacing="trailing")
-    scheduler.set_timesteps(s.num_steps)
     gen = torch.Generator().manual_seed(s.seed)
-    x = torch.randn((1, net.in_channels, *cond.shape[1:]), generator=gen)
-    for t in scheduler.timesteps.tolist():
-        eps = net(x, torch.tensor([t], dtype=torch.long), c, cat)
-        if project is not None:  # constrain x_0 and step with the eps that matches it
-            x0 = schedule.x0_from_eps(x, t, eps).clamp(-3, 3)
-            eps = schedule.eps_from_x0(x, t, project(x0))
-        x = scheduler.step(eps, t, x, eta=s.eta, generator=gen).prev_sample
+    x_T = torch.randn((1, net.in_channels, *cond.shape[1:]), generator=gen)
+    constraint = None if project is None else (lambda x0: project(x0.clamp(-3, 3)))
+    x = sample(net, sampler=SamplerConfig(kind="ddim", num_steps=s.num_steps, eta=s.eta, timestep_spacing="trailing"),
+               cond=c, category=cat, generator=gen, x_T=x_T, x0_constraint=constraint)
     return x[0].detach().cpu().numpy().astype(np.float32)
 
 
-def predict_back_normals(net: ImageNetwork, normals: NormalMaps, body: BodyEstimate, category: str,
+def predict_back_normals(net: Denoiser, normals: NormalMaps, body: BodyEstimate, category: str,
                          sampling: SamplingSettings | None = None) -> NormalMaps:
     """N_B and the back garment mask from N_F, S and D^b (paper Sec. 4.1)."""
     check_image_size(net, tuple(np.asarray(normals.front_mask).shape), "back-normal")
@@ -140,7 +105,7 @@ def body_order_projection(cond: np.ndarray, gap: float):
     return project
 
 
-def predict_mapping(net: ImageNetwork, normals: NormalMaps, body: BodyEstimate, category: str,
+def predict_mapping(net: Denoiser, normals: NormalMaps, body: BodyEstimate, category: str,
                     settings: MappingSettings | None = None) -> MappingOutput:
     """C = (u, v, side) and D^g, front and back, from N = (N_F, N_B), S and D^b (paper Sec. 4.2)."""
     s = settings or MappingSettings()

@@ -120,15 +120,16 @@ def _sample_stages():
 
 
 def test_torch_predictors_fill_the_stage_types_and_keep_the_body_order():
-    from dmap.mapping.predict import MappingSettings, TorchImageNetwork, predict_back_normals, predict_mapping
+    from dmap.diffusion.denoiser import TorchDenoiser
+    from dmap.mapping.predict import MappingSettings, predict_back_normals, predict_mapping
 
     inp, normals, body = _sample_stages()
-    with_back = predict_back_normals(TorchImageNetwork(_tiny_unet("back_normals")), normals, body, "skirt")
+    with_back = predict_back_normals(TorchDenoiser(_tiny_unet("back_normals")), normals, body, "skirt")
     assert with_back.back.shape == (3, 128, 128) and with_back.back_mask.dtype == bool
     n = np.linalg.norm(with_back.back, axis=0)[with_back.back_mask]
     assert np.allclose(n, 1.0, atol=1e-4)
     for diffusion in (False, True):
-        net = TorchImageNetwork(_tiny_unet("mapping", diffusion))
+        net = TorchDenoiser(_tiny_unet("mapping", diffusion))
         settings = MappingSettings()
         settings.sampling.num_steps = 2
         out = predict_mapping(net, with_back, body, "skirt", settings)
@@ -142,10 +143,11 @@ def test_torch_predictors_fill_the_stage_types_and_keep_the_body_order():
 
 
 def test_wrong_inputs_give_one_line_errors():
-    from dmap.mapping.predict import TorchImageNetwork, predict_back_normals
+    from dmap.diffusion.denoiser import TorchDenoiser
+    from dmap.mapping.predict import predict_back_normals
 
     inp, normals, body = _sample_stages()
-    net = TorchImageNetwork(_tiny_unet("back_normals"))
+    net = TorchDenoiser(_tiny_unet("back_normals"))
     small = replace(normals, front=normals.front[:, :64, :64], front_mask=normals.front_mask[:64, :64])
     with pytest.raises(InputError, match="takes 128x128 images but the observations are 64x64"):
         predict_back_normals(net, small, body, "skirt")
@@ -167,6 +169,42 @@ def test_onnx_export_matches_torch(tmp_path, diffusion):
     model = _tiny_unet("mapping", diffusion)
     path = export_image_network(model, tmp_path / "m.onnx", "mapping_model")
     assert parity(model, path) < 1e-4
+
+
+def test_an_onnx_denoiser_drives_the_sampler_with_jacobian_free_guidance_only(tmp_path):
+    """The sampler takes the ONNX model as it takes the torch one; guidance that differentiates
+    through the network refuses it in one line."""
+    from dmap.diffusion.denoiser import Denoiser, TorchDenoiser
+    from dmap.diffusion.sampling import sample
+    from dmap.diffusion.settings import SamplerConfig
+    from dmap.errors import ConfigError
+    from dmap.export.image import export_image_network
+    from dmap.mapping.onnx_network import OnnxImageNetwork
+
+    model = _tiny_unet("mapping", diffusion=True)
+    onnx_net = OnnxImageNetwork(export_image_network(model, tmp_path / "m.onnx", "mapping_model"), "mapping_model",
+                                C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS)
+    torch_net = TorchDenoiser(model)
+    assert isinstance(onnx_net, Denoiser) and isinstance(torch_net, Denoiser)
+    assert torch_net.differentiable and not onnx_net.differentiable
+
+    class PullToZero:  # rho * grad of |x0|^2 / 2 with eps held constant, or through eps
+        def __init__(self, exact):
+            self.requires_model_grad = exact
+
+        def __call__(self, x_t, t, eps, alpha_bar_t):
+            return 0.1 * (x_t - (1 - alpha_bar_t).sqrt() * eps.detach()) / alpha_bar_t
+
+    cond = torch.randn(1, C.MAPPING_COND_CHANNELS, 128, 128, generator=torch.Generator().manual_seed(0))
+    x_T = torch.randn(1, C.MAPPING_TARGET_CHANNELS, 128, 128, generator=torch.Generator().manual_seed(1))
+    args = dict(sampler=SamplerConfig(num_steps=3, eta=0.0), cond=cond, category=2, x_T=x_T,
+                guidance=PullToZero(exact=False))
+    with torch.no_grad():
+        reference = sample(torch_net, **args)
+    assert torch.allclose(sample(onnx_net, **args), reference, rtol=1e-4, atol=1e-2)  # an untrained net: large x_0
+    with pytest.raises(ConfigError, match="not differentiable; use the Jacobian-free mode") as info:
+        sample(onnx_net, **{**args, "guidance": PullToZero(exact=True)})
+    assert "\n" not in str(info.value)
 
 
 def test_onnx_models_that_break_the_contract_are_refused(tmp_path):
