@@ -46,6 +46,7 @@ def check_array(
     kind: str,
     sizes: MutableMapping[str, int] | None = None,
     finite: bool = True,
+    numpy: bool = False,
 ) -> None:
     """Validate one array field.
 
@@ -57,10 +58,15 @@ def check_array(
         kind: ``'float'``, ``'int'`` or ``'bool'``.
         sizes: named sizes seen so far on this object; updated in place.
         finite: for float arrays, reject NaN and infinity.
+        numpy: accept NumPy arrays only (the data passed between stages), not torch tensors.
 
     Raises:
         InputError: with a one-line message naming the field and what was expected.
     """
+    if numpy and not isinstance(value, np.ndarray):
+        hint = "; convert it with .detach().cpu().numpy()" if is_torch(value) else ""
+        raise InputError(f"{owner}.{field} must be a NumPy array (stages exchange NumPy), got "
+                         f"{type(value).__module__}.{type(value).__name__}{hint}")
     if not is_array(value):
         raise InputError(f"{owner}.{field} must be an array or tensor, got {type(value).__name__}")
     got = tuple(int(s) for s in value.shape)
@@ -94,10 +100,11 @@ def check_optional(
     shape: ShapeSpec,
     kind: str,
     sizes: MutableMapping[str, int] | None = None,
+    numpy: bool = False,
 ) -> None:
     """Like :func:`check_array` but accepts ``None``."""
     if value is not None:
-        check_array(owner, field, value, shape, kind, sizes)
+        check_array(owner, field, value, shape, kind, sizes, numpy=numpy)
 
 
 def check_choice(owner: str, field: str, value: Any, choices: Sequence[Any]) -> None:

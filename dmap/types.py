@@ -1,7 +1,9 @@
 """Data that flows between the stages of the reconstruction (paper Fig. 2).
 
-Every type is a frozen dataclass whose array fields are NumPy arrays or torch tensors, checked on
-construction (shape, dtype, finiteness). Frames and units follow ``docs/conventions.md``:
+Every type is a frozen dataclass whose array fields are NumPy arrays, checked on construction (type,
+shape, dtype, finiteness): stages exchange NumPy, whatever they compute with inside (a torch stage
+converts its tensors with ``.detach().cpu().numpy()`` before it returns them). Cameras satisfy
+:class:`dmap.geometry.camera.Camera`. Frames and units follow ``docs/conventions.md``:
 metres, world y up with the person facing +z; images ``(C, H, W)`` for one sample; the back view is
 mirrored so that it overlays the front; UV maps ``(2, 3, R, R)`` with front panel first.
 
@@ -13,17 +15,35 @@ UV map and mask), M (panel mask), z (ISP latent), G_rest (rest garment), G (pose
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Mapping
 
-from dmap._checks import check_array, check_choice, check_optional
+import numpy as np
+
+from dmap._checks import check_array as _check_any_array
+from dmap._checks import check_choice
+from dmap._checks import check_optional as _check_any_optional
+from dmap.geometry.camera import Camera
 
 CATEGORIES: tuple[str, ...] = ("skirt", "trousers", "shirt", "open_shirt")
 """Garment categories, in the index order used by category-conditioned networks."""
 
 VIEWS: tuple[str, ...] = ("front", "back")
 
-Array = Any
-"""A NumPy array or a torch tensor."""
+Array = np.ndarray
+"""A NumPy array: the data passed between stages (torch tensors are refused with a hint)."""
+
+check_array = partial(_check_any_array, numpy=True)
+check_optional = partial(_check_any_optional, numpy=True)
+
+
+def check_camera(owner: str, camera: Any) -> None:
+    """``camera`` is ``None`` or satisfies :class:`~dmap.geometry.camera.Camera` (one-line error)."""
+    if camera is not None and not isinstance(camera, Camera):
+        from dmap.errors import InputError
+
+        raise InputError(f"{owner}.camera is a {type(camera).__name__}, which is not a dmap.geometry.camera.Camera "
+                         "(height, width, z_front, z_back, parallel_rays, project, unproject, ...)")
 
 
 def category_index(category: str) -> int:
@@ -38,8 +58,8 @@ class ImageInput:
 
     Attributes:
         image: RGB image, ``(3, H, W)`` float in [0, 1].
-        camera: the camera that took the image (``dmap.geometry.camera``), used to render the body
-            and to back-project pixels. For a photo it comes from the body estimator's framing.
+        camera: the camera that took the image (:class:`~dmap.geometry.camera.Camera`), used to render
+            the body and to back-project pixels, or ``None``; for a photo the body estimator frames one.
         category: garment category if known, else ``None`` (the segmenter decides).
         ground_truth: synthetic samples only: the sample's ground truth (a ``dmap.synth`` sample).
             Oracle test doubles read it; real estimators never look at it.
@@ -47,16 +67,15 @@ class ImageInput:
     """
 
     image: Array
-    camera: Any = None
+    camera: Camera | None = None
     category: str | None = None
     ground_truth: Any = None
     name: str = "input"
 
     def __post_init__(self) -> None:
         check_array("ImageInput", "image", self.image, (3, "H", "W"), "float")
-        from dmap._checks import to_numpy
-
-        values = to_numpy(self.image)
+        check_camera("ImageInput", self.camera)
+        values = self.image
         if values.size and (values.min() < -1e-3 or values.max() > 1.0 + 1e-3):
             from dmap.errors import InputError
 
@@ -144,8 +163,8 @@ class BodyEstimate:
         depth_front: D_F^b, ``(H, W)`` float, metres along the view axis, 0 where no body.
         depth_back: D_B^b, ``(H, W)`` float.
         keypoints2d: ``(K, 3)`` float, COCO keypoints (column, row, visibility) or ``None``.
-        camera: the camera of the image (``dmap.geometry.camera``); a photo's body estimator
-            frames it, a synthetic sample carries its own.
+        camera: the camera of the image (:class:`~dmap.geometry.camera.Camera`); a photo's body
+            estimator frames it, a synthetic sample carries its own.
     """
 
     model: str
@@ -158,7 +177,7 @@ class BodyEstimate:
     depth_front: Array
     depth_back: Array
     keypoints2d: Array | None = None
-    camera: Any = None
+    camera: Camera | None = None
 
     def __post_init__(self) -> None:
         s: dict[str, int] = {}
@@ -170,6 +189,12 @@ class BodyEstimate:
         for name in ("depth_front", "depth_back"):
             check_array("BodyEstimate", name, getattr(self, name), ("H", "W"), "float", s)
         check_optional("BodyEstimate", "keypoints2d", self.keypoints2d, (None, 3), "float")
+        for key, value in self.params.items():
+            if not isinstance(value, np.ndarray):
+                from dmap.errors import InputError
+
+                raise InputError(f"BodyEstimate.params[{key!r}] must be a NumPy array, got {type(value).__name__}")
+        check_camera("BodyEstimate", self.camera)
 
 
 @dataclass(frozen=True)

@@ -57,9 +57,26 @@ def test_mapping_and_body_shapes():
                      parts, parts, z, z)
 
 
-def test_torch_tensors_are_accepted():
+def test_stages_exchange_numpy_not_torch():
     torch = pytest.importorskip("torch")
-    PartialUVMap(torch.zeros(2, 3, 8, 8), torch.ones(2, 8, 8, dtype=torch.bool))
+    with pytest.raises(InputError, match=r"PartialUVMap.positions must be a NumPy array .*torch.Tensor; convert it"):
+        PartialUVMap(torch.zeros(2, 3, 8, 8), torch.ones(2, 8, 8, dtype=torch.bool))
+    z = np.zeros((6, 6), np.float32)
+    parts = np.zeros((6, 6), np.int64)
+    with pytest.raises(InputError, match=r"BodyEstimate.params\['shape'\] must be a NumPy array"):
+        BodyEstimate("anny", {"shape": [0.5]}, np.zeros((4, 3), np.float32), np.zeros((2, 3), np.int64),
+                     np.ones(4, np.int64), parts, parts, z, z)
+
+
+def test_cameras_are_checked_against_the_protocol():
+    from dmap.geometry.camera import Camera, OrthographicCamera, PerspectiveCamera
+
+    ortho, pinhole = OrthographicCamera(6, 6, 1.0), PerspectiveCamera(6, 6, 100.0)
+    assert isinstance(ortho, Camera) and isinstance(pinhole, Camera)
+    assert ortho.parallel_rays and not pinhole.parallel_rays
+    assert ImageInput(np.zeros((3, 6, 6), np.float32), camera=ortho).camera is ortho
+    with pytest.raises(InputError, match="ImageInput.camera is a dict, which is not a dmap.geometry.camera.Camera"):
+        ImageInput(np.zeros((3, 6, 6), np.float32), camera=ortho.to_dict())
 
 
 def test_category_index():

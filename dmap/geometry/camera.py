@@ -13,6 +13,9 @@ Both cameras follow ``docs/conventions.md``:
 * camera-frame normals: front ``(n_X, n_Y, n_Z)``, back ``(n_X, n_Y, -n_Z)``, so that a surface facing
   the camera has ``n_z > 0`` in both views.
 
+:class:`Camera` is the protocol the stages and the core rely on (``ImageInput.camera``,
+``BodyEstimate.camera``); both cameras here implement it, and so may a plugin's own.
+
 This module imports only numpy at module level. Methods accept numpy arrays or torch tensors
 (torch is imported lazily, only to recognise and build tensors) and return the same kind; the torch
 path is differentiable with respect to its floating-point inputs.
@@ -21,7 +24,7 @@ path is differentiable with respect to its floating-point inputs.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -29,6 +32,64 @@ from dmap._checks import is_torch
 
 VIEWS = ("front", "back")
 """The two views every camera renders, in the order used by stacked arrays (index 0, 1)."""
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """The front/back camera pair of one image, as the stages use it (``docs/conventions.md``).
+
+    Points are ``(N, 3)`` world coordinates in metres, pixels ``(N, 2)`` continuous ``(x, y)`` =
+    (column, row) with pixel ``(i, j)``'s centre at ``(j + 0.5, i + 0.5)``, depth ``(N,)`` along the
+    view axis; ``view`` is ``"front"`` or ``"back"`` (mirrored so that it overlays the front).
+    Methods take and return numpy arrays or torch tensors alike.
+
+    Attributes:
+        height: image height ``H`` in pixels.
+        width: image width ``W`` in pixels.
+        z_front: the plane (orthographic) or the centre (pinhole) of the front view, along +z.
+        z_back: the same for the back view (``z_back < z_front``).
+        parallel_rays: every ray of a view is parallel to the z axis (orthographic): the mirrored
+            back view then sees exactly the front view's silhouette.
+    """
+
+    height: int
+    width: int
+    z_front: float
+    z_back: float
+    parallel_rays: bool
+
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        ...
+
+    def project(self, points: Any, view: str) -> tuple[Any, Any]:
+        """World points to pixels ``(N, 2)`` and depth ``(N,)``."""
+        ...
+
+    def unproject(self, pixels: Any, depth: Any, view: str) -> Any:
+        """Back-projection ``P^{-1}(x, y, d)``: pixels and depth to world points ``(N, 3)``."""
+        ...
+
+    def depth_of(self, points: Any, view: str) -> Any:
+        """Depth ``(N,)`` of world points along the view axis."""
+        ...
+
+    def pixel_rays(self, view: str) -> tuple[np.ndarray, np.ndarray]:
+        """Origins and unit directions ``(H*W, 3)`` of one ray per pixel centre, row-major."""
+        ...
+
+    def metres_per_pixel(self, depth: Any) -> Any:
+        """Width in metres of a pixel at ``depth`` (shaped like ``depth``)."""
+        ...
+
+    def to_camera_normals(self, normals_world: Any, view: str) -> Any:
+        """World normals ``(..., 3)`` to the view's camera frame (``n_z > 0`` faces the camera)."""
+        ...
+
+    def to_dict(self) -> dict:
+        """Plain-python description (JSON-safe) that :func:`camera_from_dict` rebuilds."""
+        ...
 
 
 def _stack(arrays: list, like: Any):
@@ -165,6 +226,8 @@ class OrthographicCamera(_FrontBackCamera):
     z_front: float = 2.0
     z_back: float = -2.0
 
+    parallel_rays = True  # a class attribute, not a field
+
     def __post_init__(self) -> None:
         self._validate_common()
         if not self.extent > 0:
@@ -175,6 +238,14 @@ class OrthographicCamera(_FrontBackCamera):
     def pixel_size(self) -> float:
         """Metres per pixel ``s = extent / W``."""
         return self.extent / self.width
+
+    def metres_per_pixel(self, depth: Any):
+        """``s`` at every depth, shaped like ``depth`` (numpy or torch)."""
+        if is_torch(depth):
+            import torch
+
+            return torch.full_like(depth, float(self.pixel_size))
+        return np.full_like(depth, float(self.pixel_size))
 
     def pixel_rays(self, view: str) -> tuple[np.ndarray, np.ndarray]:
         """One ray per pixel centre, row-major.
@@ -254,11 +325,19 @@ class PerspectiveCamera(_FrontBackCamera):
     z_front: float = 3.0
     z_back: float = -3.0
 
+    parallel_rays = False  # a class attribute, not a field
+
     def __post_init__(self) -> None:
         self._validate_common()
         if not self.focal > 0:
             raise ValueError(f"focal must be positive, got {self.focal}")
         object.__setattr__(self, "focal", float(self.focal))
+
+    def metres_per_pixel(self, depth: Any):
+        """``d / f``: the width of a pixel at depth ``d`` (numpy or torch, clamped to ``d >= 1e-6``)."""
+        if is_torch(depth):
+            return depth.clamp_min(1e-6) / float(self.focal)
+        return np.maximum(depth, 1e-6) / float(self.focal)
 
     def camera_center(self, view: str) -> np.ndarray:
         """World position ``(3,)`` of the view's pinhole."""
@@ -314,8 +393,6 @@ class PerspectiveCamera(_FrontBackCamera):
         Y = self.center[1] - (pixels[:, 1] - self.height / 2) * depth / self.focal
         return _stack([X, Y, self._z_of_depth(depth, view)], pixels)
 
-
-Camera = OrthographicCamera | PerspectiveCamera
 
 _CAMERA_TYPES = {c.__name__: c for c in (OrthographicCamera, PerspectiveCamera)}
 

@@ -42,7 +42,7 @@ class SilhouetteDistance:
     """Distance of world points outside the garment silhouettes of one or two views.
 
     Args:
-        camera: the views' camera (``OrthographicCamera`` or ``PerspectiveCamera``).
+        camera: the views' camera (:class:`dmap.geometry.camera.Camera`).
         silhouettes: ``{view: (H, W) bool garment mask}`` with view ``"front"`` or ``"back"``
             (the back mask as the back view sees it, mirrored). Views with an empty mask are
             left out (no constraint).
@@ -92,12 +92,6 @@ class SilhouetteDistance:
         if not self.views:
             raise ValueError("SilhouetteDistance: every garment mask is empty")
 
-    def _metres_per_pixel(self, depth: torch.Tensor) -> torch.Tensor:
-        pixel_size = getattr(self.camera, "pixel_size", None)
-        if pixel_size is not None:  # orthographic
-            return torch.full_like(depth, float(pixel_size))
-        return depth.clamp_min(1e-6) / float(self.camera.focal)
-
     def __call__(self, points: torch.Tensor, reduce: str = "sum") -> torch.Tensor:
         """Distance outside the silhouettes, summed over the views (or their minimum).
 
@@ -137,7 +131,7 @@ class SilhouetteDistance:
                 occ_d = occ.to(points)[row.clamp(0, h - 1), col.clamp(0, w - 1)]
                 hidden = within & (occ_d > 0) & (depth.detach() > occ_d + self.hidden_tolerance)
                 d = torch.where(hidden, torch.zeros_like(d), d)
-            per_view.append(d * self._metres_per_pixel(depth))
+            per_view.append(d * self.camera.metres_per_pixel(depth))
         stacked = torch.stack(per_view)
         if reduce == "sum":
             return stacked.sum(0)

@@ -280,7 +280,7 @@ class SyntheticSample:
         gt_sil = self.observations.garment_silhouette
         # With the orthographic camera the mirrored back silhouette equals the front one, so one
         # IoU is reported; with a perspective camera both views are compared.
-        views = (0,) if type(self.camera).__name__ == "OrthographicCamera" else (0, 1)
+        views = (0,) if self.camera.parallel_rays else (0, 1)
         iou = float(np.mean([mask_iou(obs.garment_silhouette[i], gt_sil[i]) for i in views]))
         surface = compare_meshes((v, f), gt)  # one sampling for both CDs and NC
         return {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"],
