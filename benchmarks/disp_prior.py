@@ -35,12 +35,11 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
 
-from dmap.evaluate import apply_settings, choose_samples
+from dmap.evaluate import apply_settings, choose_samples, score
 
 REPO = Path(__file__).resolve().parents[1]
 GUIDANCE = (("exact", "exact"), ("jacobian_free", "Jacobian-free"))
@@ -153,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     s0, p0, b0 = observed[0]
     prior.settings = replace(base, sampler=replace(base.sampler, num_steps=2),
                              latent_fit=replace(base.latent_fit, iterations=min(args.iterations, 5)))
-    s0.evaluate(SimpleNamespace(garment=prior.fit(p0, s0.category, b0).posed))
+    score(prior.fit(p0, s0.category, b0).posed.mesh, s0)
 
     rows, per_garment = [], []
     for sampler, steps, guidance, label in settings:
@@ -164,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> str:
             t0 = time.perf_counter()
             result = prior.fit(partial, sample.category, body)
             seconds = time.perf_counter() - t0
-            metrics = sample.evaluate(SimpleNamespace(garment=result.posed))
+            metrics = score(result.posed.mesh, sample)
             rec = {"setting": label, "kind": "sampler", "sampler": sampler, "steps": steps,
                    "guidance_mode": guidance, "category": sample.category, "index": sample.index,
                    "seconds": seconds, "timings": dict(prior.timings),

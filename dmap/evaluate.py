@@ -1,11 +1,12 @@
 """Evaluation of a reconstruction configuration over synthetic samples.
 
-For every sample of a dataset split the pipeline (built from the same configs as
-``dmap-reconstruct``) reconstructs the garment, and the result is compared with the sample's
-ground truth: Chamfer distance in cm (``dmap.metrics.chamfer_distance_cm``, 10k area-uniform
-samples per surface, symmetric mean of L2 distances), silhouette IoU of the rendered
-reconstruction against the rendered ground truth, and normal consistency. Per category the
-median of each metric is reported, as in the paper's tables.
+:func:`score` is the one scoring function: a garment against a sample's ground truth, by Chamfer
+distance in cm (``dmap.metrics.chamfer_distance_cm``, 10k area-uniform samples per surface,
+symmetric mean of L2 distances), silhouette IoU of the rendered reconstruction against the rendered
+ground truth, and normal consistency. ``dmap-reconstruct`` (``summary.json``), ``dmap-evaluate``
+and the scripts use it. For every sample of a dataset split the pipeline (built from the same
+configs as ``dmap-reconstruct``) reconstructs the garment and :func:`score` compares it; per
+category the median of each metric is reported, as in the paper's tables.
 """
 
 from __future__ import annotations
@@ -18,6 +19,40 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 METRICS = ("chamfer_cm", "chamfer_points_cm", "iou", "normal_consistency")
+"""The keys of :func:`score`."""
+
+
+def score(garment: Any, truth: Any) -> dict[str, float]:
+    """Metrics of a reconstructed garment against a synthetic sample's ground truth.
+
+    Args:
+        garment: the garment mesh (``dmap.types.GarmentMeshData``, world frame, metres; usually
+            ``Reconstruction.garment.mesh``).
+        truth: the sample (``dmap.synth.dataset.SyntheticSample``): its posed garment G, its
+            camera and its rendered garment silhouettes.
+
+    Returns:
+        ``chamfer_cm`` (point-to-surface CD, cm), ``chamfer_points_cm`` (point-to-point CD with its
+        sampling floor, for comparison with papers that report it), ``iou`` (silhouette IoU: one
+        view when the camera's rays are parallel, where the mirrored back silhouette equals the
+        front one, else the mean of both) and ``normal_consistency``.
+    """
+    import numpy as np
+
+    from dmap.metrics import compare_meshes, mask_iou
+    from dmap.render.observations import render_observations
+
+    v = np.asarray(garment.vertices, np.float32)
+    f = np.asarray(garment.mesh_faces, np.int64)
+    faces = np.asarray(garment.faces)
+    obs = render_observations(truth.camera, v, f, np.asarray(garment.panel_uv)[faces],
+                              np.asarray(garment.panel_side)[faces[:, 0]].astype(np.int8), shade=False)
+    gt_sil = truth.observations.garment_silhouette
+    views = (0,) if truth.camera.parallel_rays else (0, 1)
+    iou = float(np.mean([mask_iou(obs.garment_silhouette[i], gt_sil[i]) for i in views]))
+    surface = compare_meshes((v, f), (truth.garment_vertices, truth.garment.mesh_faces))  # one sampling for all
+    return {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"],
+            "iou": iou, "normal_consistency": surface["normal_consistency"]}
 
 
 @dataclass(frozen=True)
@@ -119,7 +154,7 @@ def evaluate_pipeline(pipeline: Any, samples: Sequence[Any], log: Callable[[str]
     for sample in samples:
         t0 = time.perf_counter()
         result = pipeline.run(sample.to_input())
-        metrics = sample.evaluate(result)
+        metrics = score(result.garment.mesh, sample)
         out.append(SampleResult(sample.category, sample.index, metrics, time.perf_counter() - t0))
         if log:
             log(f"{sample.category}/{sample.index:06d}: " + ", ".join(f"{k}={v:.4f}" for k, v in metrics.items()))

@@ -15,7 +15,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -106,12 +106,20 @@ def write_obj_with_pattern(path: Path, mesh: Any) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, config_yaml: str | None = None) -> Path:
+def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, config_yaml: str | None = None,
+                         metrics: Mapping[str, float] | None = None) -> Path:
     """Write a reconstruction's files atomically into ``out_dir``.
 
     Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment_rest.obj`` (G_rest),
-    ``body.ply``, ``maps.npz`` (U~, M~, U^, M, z), ``summary.json`` (category, timings, metrics
-    against ground truth when the input is a synthetic sample) and ``config.yaml``.
+    ``body.ply``, ``maps.npz`` (U~, M~, U^, M, z), ``summary.json`` (category, timings and the
+    ``metrics`` given) and ``config.yaml``. It writes what it is given and computes nothing: the
+    metrics of a synthetic input come from ``dmap.evaluate.score``.
+
+    Args:
+        result: the reconstruction.
+        out_dir: the folder (created; its files are replaced).
+        config_yaml: the composed configuration, written as ``config.yaml`` when given.
+        metrics: metric name -> value, written into ``summary.json`` when given.
     """
     import trimesh
 
@@ -142,9 +150,8 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
             "num_vertices": int(to_numpy(result.garment.mesh.vertices).shape[0]),
             "timings_s": {k: round(float(v), 4) for k, v in result.timings.items()},
         }
-        truth = obs.input.ground_truth
-        if truth is not None and hasattr(truth, "evaluate"):
-            summary["metrics"] = truth.evaluate(result)
+        if metrics is not None:
+            summary["metrics"] = {k: float(v) for k, v in metrics.items()}
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if config_yaml is not None:
             (tmp / "config.yaml").write_text(config_yaml)

@@ -31,7 +31,6 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
@@ -58,13 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> dict:
     import torch
 
-    from dmap.evaluate import choose_samples, observe_with_oracles
+    from dmap.evaluate import choose_samples, observe_with_oracles, score
     from dmap.geometry.garment import posed_mesh_from_uv_map
     from dmap.geometry.uvmap import fill_nearest
     from dmap.isp.fit import panel_iou
     from dmap.metrics import chamfer_distance_cm, median_dihedral_deg, normal_consistency
     from dmap.train.data import residual_maps, skinned_rest_maps
-    from dmap.types import CATEGORIES, PosedGarment
+    from dmap.types import CATEGORIES
     from dmap.disp.bundle import load_disp_weights
     from dmap.disp.fit import rest_garment
 
@@ -80,12 +79,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
         partial = obs.partial_uv
         U, M = s.uv_map(R)
         own = posed_mesh_from_uv_map(s.garment_mesh(s.rest_vertices), U, M)  # the representation alone
-        m_own = s.evaluate(SimpleNamespace(garment=PosedGarment(own)))
+        m_own = score(own, s)
         fitted = rest_garment(w.isp, partial, s.category, obs.body)  # steps 1-2 of DISP, its default settings
         panel, rest = fitted.panel_mask, fitted.mesh
         region = panel | M
         truth_on_isp = posed_mesh_from_uv_map(rest, fill_nearest(U, M, region), region)
-        m = s.evaluate(SimpleNamespace(garment=PosedGarment(truth_on_isp)))
+        m = score(truth_on_isp, s)
         isp_rest = (rest.vertices, rest.vertex_of_panel[rest.faces])
         true_rest = (s.rest_vertices, s.garment.vertex_of_panel[s.garment.faces])
         row = {"sample": f"{s.category}/{s.index:06d}", "observed_fraction": float((np.asarray(partial.mask) & M).sum() / M.sum()),

@@ -20,7 +20,6 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
@@ -40,10 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from dmap.evaluate import choose_samples
+    from dmap.evaluate import choose_samples, score
     from dmap.geometry.backproject import assemble_partial_uv_map
     from dmap.geometry.garment import posed_mesh_from_uv_map
-    from dmap.types import CATEGORIES, PosedGarment
+    from dmap.types import CATEGORIES
 
     args = build_parser().parse_args(argv)
     R = args.resolution
@@ -62,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             mixed = np.where(Mt[:, None], Ut, U)
             err = np.linalg.norm((mixed - U).transpose(0, 2, 3, 1)[Mt & M], axis=1) * 100.0
             mesh = posed_mesh_from_uv_map(rest, mixed, M | Mt, boundary="linear")
-            iou = s.evaluate(SimpleNamespace(garment=PosedGarment(mesh)))["iou"]
+            iou = score(mesh, s)["iou"]
             rows.append({"sample": f"{s.category}/{s.index:06d}", "category": s.category,
                          "rule": rule if sigma is None else f"linear {sigma:g}",
                          "error_p50_cm": float(np.median(err)), "error_p95_cm": float(np.percentile(err, 95)),

@@ -28,6 +28,7 @@ def run(cfg: Any) -> Path:
     from omegaconf import OmegaConf
 
     from dmap.cli.config import component_config, require_values, store_configs
+    from dmap.evaluate import score
     from dmap.io import load_input, write_reconstruction
     from dmap.pipeline import Pipeline, PipelineSettings
     from dmap.registry import STAGES
@@ -44,7 +45,8 @@ def run(cfg: Any) -> Path:
     inp = load_input(str(cfg.input), registry)
     pipeline = Pipeline.from_configs(configs, settings, registry)
     result = pipeline.run(inp, log=lambda line: print(line, file=sys.stderr))
-    write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False))
+    metrics = None if inp.ground_truth is None else score(result.garment.mesh, inp.ground_truth)
+    write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False), metrics=metrics)
     print(f"wrote {out_dir}")
     return out_dir
 

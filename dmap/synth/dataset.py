@@ -260,32 +260,6 @@ class SyntheticSample:
         return ImageInput(image=self.renders["rgb"], camera=self.camera, ground_truth=self,
                           name=f"{self.category}_{self.index:06d}")
 
-    def evaluate(self, result: Any) -> dict[str, float]:
-        """Metrics of a reconstruction against this sample (``dmap.metrics`` conventions).
-
-        ``chamfer_cm`` is the point-to-surface CD in cm, ``chamfer_points_cm`` the point-to-point
-        one (with its sampling floor, for comparison with papers that report it), ``iou`` the
-        silhouette IoU and ``normal_consistency`` the NC.
-        """
-        from dmap.metrics import compare_meshes, mask_iou
-        from dmap.render.observations import render_observations
-
-        mesh = result.garment.mesh
-        v = np.asarray(mesh.vertices, np.float32)
-        f = np.asarray(mesh.mesh_faces, np.int64)
-        gt = (self.garment_vertices, self.garment.mesh_faces)
-        faces = np.asarray(mesh.faces)
-        obs = render_observations(self.camera, v, f, np.asarray(mesh.panel_uv)[faces],
-                                  np.asarray(mesh.panel_side)[faces[:, 0]].astype(np.int8), shade=False)
-        gt_sil = self.observations.garment_silhouette
-        # With the orthographic camera the mirrored back silhouette equals the front one, so one
-        # IoU is reported; with a perspective camera both views are compared.
-        views = (0,) if self.camera.parallel_rays else (0, 1)
-        iou = float(np.mean([mask_iou(obs.garment_silhouette[i], gt_sil[i]) for i in views]))
-        surface = compare_meshes((v, f), gt)  # one sampling for both CDs and NC
-        return {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"],
-                "iou": iou, "normal_consistency": surface["normal_consistency"]}
-
     # -- storage ---------------------------------------------------------------------------
 
     def save(self, path: str | os.PathLike, embed_body: bool = False) -> Path:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dmap.errors import ConfigError, InputError
+from dmap.evaluate import score
 from dmap.geometry.skinning import dense_weights, garment_skinning_weights, skin
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "synth"
@@ -165,7 +166,7 @@ def test_baselines_with_the_isp_pattern_need_no_ground_truth(prior_name):
     prior.begin(SimpleNamespace(ground_truth=None))
     result = prior.fit(observations.partial_uv, "shirt", observations.body)
     assert result.rest.latent.shape[0] > 1  # z*, not the oracle's placeholder
-    metrics = truth.evaluate(SimpleNamespace(garment=result.posed))
+    metrics = score(result.posed.mesh, truth)
     assert np.isfinite(list(metrics.values())).all()
     assert metrics["chamfer_cm"] < 4.0 and metrics["iou"] > 0.7, metrics
 
@@ -188,7 +189,7 @@ def test_isp_only_experiment_runs_end_to_end():
     result = pipeline.run(inp)
     assert result.prior.posed.uv_map is None
     assert result.prior.rest.latent.shape[0] > 1  # rest_from=isp: G_rest from z*, its own topology
-    metrics = inp.ground_truth.evaluate(result)
+    metrics = score(result.garment.mesh, inp.ground_truth)
     assert np.isfinite(list(metrics.values())).all()
     assert metrics["chamfer_cm"] < 2.5 and metrics["iou"] > 0.7  # ISP rest garment: 1.6 cm, 0.82 here
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from dmap.errors import InputError
+from dmap.evaluate import score
 from dmap.io import load_input
 from dmap.pipeline import Pipeline, PipelineSettings
 from dmap.registry import STAGES, build_registry
@@ -41,6 +42,6 @@ def test_nearest_fill_in_the_pipeline(use_back_view):
     configs = {s: registry.get(s, n).config_class(name=n) for s, n in names.items()}
     pipeline = Pipeline.from_configs(configs, PipelineSettings(use_back_view=use_back_view), registry)
     inp = load_input(FIXTURE / "skirt" / "000000.npz")
-    metrics = inp.ground_truth.evaluate(pipeline.run(inp))
+    metrics = score(pipeline.run(inp).garment.mesh, inp.ground_truth)
     assert np.isfinite(list(metrics.values())).all()
     assert metrics["chamfer_cm"] < (1.5 if use_back_view else 6.0)
