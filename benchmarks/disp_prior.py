@@ -70,10 +70,10 @@ def machine_line(device: str) -> str:
 
 
 def observe(samples, resolution: int, use_back_view: bool = True):
-    """(sample, U~ and M~, body estimate) of each sample from oracle estimators."""
+    """(sample, its observations: U~ and M~, body estimate, ...) of each sample from oracle estimators."""
     from dmap.evaluate import observe_with_oracles
 
-    return [(s, o.partial_uv, o.body) for s, o in zip(samples, observe_with_oracles(samples, resolution, use_back_view))]
+    return list(zip(samples, observe_with_oracles(samples, resolution, use_back_view)))
 
 
 def _median(values):
@@ -149,24 +149,24 @@ def main(argv: Sequence[str] | None = None) -> str:
     settings += [("ddim", n, g, f"DDIM {n}, {label}") for n in args.ddim_steps for g, label in guidance]
 
     # Warm-up (first calls of torch kernels and of the ray caster), not timed.
-    s0, p0, b0 = observed[0]
+    s0, o0 = observed[0]
     prior.settings = replace(base, sampler=replace(base.sampler, num_steps=2),
                              latent_fit=replace(base.latent_fit, iterations=min(args.iterations, 5)))
-    score(prior.fit(p0, s0.category, b0).posed.mesh, s0)
+    score(prior.fit(o0, s0.to_context()).posed.mesh, s0)
 
     rows, per_garment = [], []
     for sampler, steps, guidance, label in settings:
         prior.settings = replace(base, sampler=replace(base.sampler, kind=sampler, num_steps=steps),
                                  guidance=replace(base.guidance, mode=guidance))
         got = []
-        for (sample, partial, body), truth in zip(observed, truth_masks):
+        for (sample, obs), truth in zip(observed, truth_masks):
             t0 = time.perf_counter()
-            result = prior.fit(partial, sample.category, body)
+            result = prior.fit(obs, sample.to_context())
             seconds = time.perf_counter() - t0
             metrics = score(result.posed.mesh, sample)
             rec = {"setting": label, "kind": "sampler", "sampler": sampler, "steps": steps,
                    "guidance_mode": guidance, "category": sample.category, "index": sample.index,
-                   "seconds": seconds, "timings": dict(prior.timings),
+                   "seconds": seconds, "timings": dict(result.diagnostics["timings"]),
                    "panel_iou": panel_iou(result.rest.panel_mask, truth), **metrics}
             got.append(rec)
             log(f"{label}: {sample.category}/{sample.index:06d} {seconds:.2f} s, "
@@ -184,7 +184,8 @@ def main(argv: Sequence[str] | None = None) -> str:
     for iterations in args.fit_iterations:
         fit_cfg = replace(base.latent_fit, iterations=int(iterations), hinge_margin=0.0)  # the paper's hinge
         got = []
-        for (sample, partial, _), truth in zip(observed, truth_masks):
+        for (sample, obs), truth in zip(observed, truth_masks):
+            partial = obs.partial_uv
             isp, isp_category = w.isp.model(sample.category)
             mask = torch.as_tensor(np.asarray(partial.mask).astype(bool))
             t0 = time.perf_counter()

@@ -5,6 +5,7 @@ defaults:
   - paths: default
   - pipeline: default
   - segmenter: oracle
+  - framer: identity
   - normal_estimator: oracle
   - body_estimator: oracle
   - back_normal_model: oracle

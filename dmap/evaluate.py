@@ -92,20 +92,14 @@ def observe_with_oracles(samples: Sequence[Any], resolution: int, use_back_view:
     """The ``Observations`` (U~, M~, body, ...) of each synthetic sample with ground-truth estimators.
 
     The pipeline's own back-projection makes U~ and M~ at ``resolution``; the garment prior is the
-    (cheap) oracle and its result is not returned.
+    (cheap) oracle and its result is not returned (``dmap.testing.oracle_pipeline``).
     """
-    from dmap.pipeline import Pipeline, PipelineSettings
-    from dmap.registry import STAGES, default_registry
+    from dmap.pipeline import PipelineSettings
+    from dmap.testing import oracle_pipeline
 
-    registry = default_registry()
-    configs = {}
-    for s in STAGES:
-        name = "none" if s.endswith("refiner") else "oracle"
-        configs[s] = registry.get(s, name).config_class(name=name)
-    configs["garment_prior"].uv_resolution = resolution  # the oracle prior reports maps at R
-    pipeline = Pipeline.from_configs(configs, PipelineSettings(uv_resolution=resolution,
-                                                               use_back_view=use_back_view), registry=registry)
-    return [pipeline.run(sample.to_input()).observations for sample in samples]
+    pipeline = oracle_pipeline(PipelineSettings(uv_resolution=resolution, use_back_view=use_back_view),
+                               garment_prior={"name": "oracle", "uv_resolution": resolution})  # maps at R
+    return [pipeline.run(sample.to_context()).observations for sample in samples]
 
 
 def parse_settings(config_class: type, items: Sequence[str]) -> dict[str, Any]:
@@ -148,12 +142,14 @@ def apply_settings(config: Any, items: Sequence[str]) -> Any:
     return replace_nested(config, parse_settings(type(config), items))
 
 
-def evaluate_pipeline(pipeline: Any, samples: Sequence[Any], log: Callable[[str], None] | None = None) -> list[SampleResult]:
-    """Reconstruct every sample with ``pipeline`` and score it against its ground truth."""
+def evaluate_pipeline(pipeline: Any, samples: Sequence[Any], log: Callable[[str], None] | None = None,
+                      seed: int = 0) -> list[SampleResult]:
+    """Reconstruct every sample with ``pipeline`` (its ground truth in the run context, with ``seed``)
+    and :func:`score` it against that ground truth."""
     out = []
     for sample in samples:
         t0 = time.perf_counter()
-        result = pipeline.run(sample.to_input())
+        result = pipeline.run(sample.to_context(seed))
         metrics = score(result.garment.mesh, sample)
         out.append(SampleResult(sample.category, sample.index, metrics, time.perf_counter() - t0))
         if log:

@@ -1,9 +1,10 @@
 """Reading inputs and writing reconstructions.
 
 Inputs are either an image file (PNG/JPEG, read with OpenCV) or a synthetic sample (``.npz`` written
-by ``dmap-synth``; its ground truth is attached for the oracle test doubles and for metrics), given as
-a path or as an asset URI that a plugin resolves (the shipped example is
-``builtin://examples/synthetic_skirt.npz``).
+by ``dmap-synth``), given as a path or as an asset URI that a plugin resolves (the shipped example is
+``builtin://examples/synthetic_skirt.npz``). :func:`load_context` gives the input in its run context,
+with a synthetic sample's ground truth beside it (for the oracle test doubles and for metrics);
+:func:`load_input` the input alone.
 Outputs are written atomically: everything goes to a hidden sibling folder first and is moved into
 place only when all files are complete, so a failed run leaves no partial result.
 """
@@ -20,7 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from dmap.errors import InputError
-from dmap.types import ImageInput, Reconstruction
+from dmap.types import ImageInput, Reconstruction, RunContext
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -47,12 +48,24 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
 
 
 def load_input(path: str | os.PathLike, registry: Any = None) -> ImageInput:
-    """Load an image or a synthetic sample as an :class:`~dmap.types.ImageInput`.
+    """Load an image or a synthetic sample as an :class:`~dmap.types.ImageInput` (without ground truth).
+
+    Args and errors as :func:`load_context`.
+    """
+    return load_context(path, registry).input
+
+
+def load_context(path: str | os.PathLike, registry: Any = None, seed: int = 0) -> RunContext:
+    """Load an image or a synthetic sample as a :class:`~dmap.types.RunContext`.
 
     Args:
         path: a file, or an asset URI that a plugin resolves (``builtin://examples/synthetic_skirt.npz``
             is the shipped example; ``dmap.registry.resolve_asset``).
         registry: the registry whose plugins resolve an asset URI (default: the process-wide one).
+        seed: the run's seed.
+
+    Returns:
+        The input; for a synthetic sample with the sample as its ground truth.
 
     Raises:
         InputError: the file is missing or neither an image nor a synthetic sample.
@@ -68,10 +81,9 @@ def load_input(path: str | os.PathLike, registry: Any = None) -> ImageInput:
             raise InputError(f"input sample {p} does not exist; give input=<sample .npz or image>")
         from dmap.synth.dataset import load_sample
 
-        sample = load_sample(p)
-        return sample.to_input()
+        return load_sample(p).to_context(seed)
     if p.suffix.lower() in IMAGE_SUFFIXES:
-        return ImageInput(image=load_image(p), name=p.stem)
+        return RunContext(ImageInput(image=load_image(p), name=p.stem), seed=seed)
     raise InputError(
         f"input {p} is neither an image ({', '.join(IMAGE_SUFFIXES)}) nor a synthetic sample (.npz)"
     )
@@ -110,8 +122,9 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
                          metrics: Mapping[str, float] | None = None) -> Path:
     """Write a reconstruction's files atomically into ``out_dir``.
 
-    Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment_rest.obj`` (G_rest),
-    ``body.ply``, ``maps.npz`` (U~, M~, U^, M, z), ``summary.json`` (category, timings and the
+    Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment_rest.obj`` (the final
+    G_rest), ``body.ply``, ``maps.npz`` (U~, M~, the prior's U^, the final rest garment's M and z),
+    ``summary.json`` (category, timings and the
     ``metrics`` given) and ``config.yaml``. It writes what it is given and computes nothing: the
     metrics of a synthetic input come from ``dmap.evaluate.score``.
 
@@ -130,15 +143,15 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
         write_obj_with_pattern(tmp / "garment.obj", result.garment.mesh)
-        write_obj_with_pattern(tmp / "garment_rest.obj", result.prior.rest.mesh)
+        write_obj_with_pattern(tmp / "garment_rest.obj", result.rest.mesh)
         body = result.body
         trimesh.Trimesh(to_numpy(body.vertices), to_numpy(body.faces), process=False).export(tmp / "body.ply")
         obs = result.observations
         maps = {
             "partial_uv": to_numpy(obs.partial_uv.positions),
             "partial_mask": to_numpy(obs.partial_uv.mask),
-            "panel_mask": to_numpy(result.prior.rest.panel_mask),
-            "latent": to_numpy(result.prior.rest.latent),
+            "panel_mask": to_numpy(result.rest.panel_mask),
+            "latent": to_numpy(result.rest.latent),
         }
         if result.prior.posed.uv_map is not None:
             maps["uv_map"] = to_numpy(result.prior.posed.uv_map)

@@ -1,12 +1,15 @@
 """The reconstruction pipeline: the stages of the paper's Fig. 2, in order.
 
-    image ─ segmenter ─ normal estimator (N_F) ─ body estimator (S, D^b)
+    image ─ segmenter ─ framer ─ normal estimator (N_F) ─ body estimator (S, D^b)
           ─ back-normal model (N_B) ─ mapping model (C, D^g)
           ─ back-projection (U~, M~) ─ garment prior DISP (z*, M, G_rest, U^, G)
           ─ body refiner ─ garment refiner ─ result
 
 The pipeline knows only the protocols of :mod:`dmap.interfaces`; the implementations are built
-from the registry by name. No Hydra here: a config is any mapping of stage -> component config.
+from the registry by name. :meth:`Pipeline.from_config` is the one builder: dmap-reconstruct,
+dmap-evaluate, the scripts and ``dmap.testing`` use it. No Hydra here: a config is any mapping of
+stage -> component config (a composed Hydra config is one). Each run carries its own
+:class:`~dmap.types.RunContext`; the stages keep no per-input state.
 """
 
 from __future__ import annotations
@@ -17,9 +20,8 @@ from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping
 
 from dmap.errors import ConfigError, InputError
-from dmap.interfaces import STAGE_PROTOCOLS
-from dmap.registry import STAGES, ComponentRegistry, default_registry
-from dmap.types import ImageInput, Observations, PartialUVMap, Reconstruction
+from dmap.registry import STAGES, ComponentRegistry, check_implementation, default_registry
+from dmap.types import ImageInput, Observations, PartialUVMap, Reconstruction, RunContext
 
 
 DEFAULT_UV_RESOLUTION = 64
@@ -65,11 +67,17 @@ class PipelineSettings:
 
 
 class Pipeline:
-    """Runs one reconstruction from an :class:`~dmap.types.ImageInput`.
+    """Runs one reconstruction from an :class:`~dmap.types.ImageInput` (in a :class:`~dmap.types.RunContext`).
 
     Args:
-        stages: stage name -> implementation (each satisfying its protocol).
+        stages: stage name -> implementation (each satisfying its protocol, checked as
+            :meth:`dmap.registry.ComponentRegistry.create` checks a plugin).
         settings: core settings.
+
+    Raises:
+        InputError: a stage is missing or unknown.
+        PluginError: an implementation does not satisfy its stage's protocol.
+        ConfigError: ``settings.uv_resolution`` disagrees with the garment prior's.
     """
 
     def __init__(self, stages: Mapping[str, Any], settings: PipelineSettings | None = None) -> None:
@@ -77,38 +85,47 @@ class Pipeline:
         if missing:
             raise InputError(f"pipeline is missing stages: {', '.join(missing)}")
         for stage, impl in stages.items():
-            proto = STAGE_PROTOCOLS.get(stage)
-            if proto is None:
+            if stage not in STAGES:
                 raise InputError(f"unknown stage {stage!r}; stages: {', '.join(STAGES)}")
-            if not isinstance(impl, proto):
-                raise InputError(
-                    f"{stage} implementation {type(impl).__name__} does not satisfy {proto.__name__}"
-                )
+            check_implementation(stage, impl, f"{stage} {type(impl).__name__}")
         self.stages = dict(stages)
         self.settings = _with_uv_resolution(settings or PipelineSettings(), self.stages["garment_prior"])
 
     @classmethod
-    def from_configs(
-        cls,
-        configs: Mapping[str, Any],
-        settings: PipelineSettings | None = None,
-        registry: ComponentRegistry | None = None,
-    ) -> "Pipeline":
-        """Build each stage from its component config (``config.name`` selects the component)."""
-        registry = registry or default_registry()
-        stages = {stage: registry.create(stage, configs[stage]) for stage in STAGES}
-        return cls(stages, settings)
+    def from_config(cls, config: Mapping[str, Any], registry: ComponentRegistry | None = None) -> "Pipeline":
+        """Build the pipeline a config describes: the one builder of dmap.
 
-    def run(self, inp: ImageInput, log: Callable[[str], None] | None = None) -> Reconstruction:
+        Args:
+            config: a mapping with one node per stage of :data:`dmap.registry.STAGES` (a component's
+                config dataclass, a mapping of its settings with its ``name``, or a bare name) and
+                optionally ``pipeline`` (:class:`PipelineSettings` or a mapping of its fields);
+                other keys are ignored, so a composed ``reconstruct`` or ``evaluate`` config is one.
+            registry: where the components come from (default: the process-wide registry).
+
+        Raises:
+            InputError: a stage without a node.
+            UnknownComponentError, ConfigError, PluginError: as the registry reports them.
+        """
+        registry = registry or default_registry()
+        missing = [s for s in STAGES if s not in config or config[s] is None]
+        if missing:
+            raise InputError(f"the pipeline config has no {', '.join(missing)}; give each stage a component "
+                             "(dmap-plugins lists them)")
+        stages = {stage: registry.create(stage, registry.config(stage, config[stage])) for stage in STAGES}
+        return cls(stages, _settings(config.get("pipeline")))
+
+    def run(self, run: RunContext | ImageInput, log: Callable[[str], None] | None = None) -> Reconstruction:
         """Reconstruct garment and body from one input.
 
         Args:
-            inp: the image (and camera) to reconstruct.
+            run: the input in its run context (with a synthetic sample's ground truth, for the
+                oracle stages); an ``ImageInput`` alone runs as ``RunContext(inp)``.
             log: optional callback receiving one line per finished stage.
 
         Returns:
             The reconstruction with all intermediate estimates and per-stage timings.
         """
+        ctx = run if isinstance(run, RunContext) else RunContext(run)
         timings: dict[str, float] = {}
 
         def timed(name: str, fn: Callable[[], Any]) -> Any:
@@ -119,28 +136,23 @@ class Pipeline:
                 log(f"{name}: {timings[name]:.2f} s")
             return out
 
-        st = self.stages
-        for impl in st.values():  # optional per-input hook (see dmap.interfaces)
-            begin = getattr(impl, "begin", None)
-            if callable(begin):
-                begin(inp)
-        seg = timed("segmenter", lambda: st["segmenter"].segment(inp))
+        st, inp = self.stages, ctx.input
+        seg = timed("segmenter", lambda: st["segmenter"].segment(inp, ctx))
+        framing = timed("framer", lambda: st["framer"].frame(inp, seg, ctx))
+        framed, seg = framing.input, framing.segmentation
         category = inp.category or seg.category
-        normals = timed("normal_estimator", lambda: st["normal_estimator"].estimate(inp, seg))
-        body = timed("body_estimator", lambda: st["body_estimator"].estimate(inp, seg))
-        normals = timed("back_normal_model", lambda: st["back_normal_model"].predict(normals, body, category))
-        mapping = timed("mapping_model", lambda: st["mapping_model"].predict(normals, body, category))
-        partial = timed("back_projection", lambda: self.back_project(body.camera or inp.camera, mapping))
-        obs = Observations(inp, seg, normals, body, mapping, partial)
-        prior = timed("garment_prior", lambda: st["garment_prior"].fit(partial, category, body))
-        body_refined = timed("body_refiner", lambda: st["body_refiner"].refine(obs))
+        normals = timed("normal_estimator", lambda: st["normal_estimator"].estimate(framed, seg, ctx))
+        body = timed("body_estimator", lambda: st["body_estimator"].estimate(framed, seg, ctx))
+        normals = timed("back_normal_model", lambda: st["back_normal_model"].predict(normals, body, category, ctx))
+        mapping = timed("mapping_model", lambda: st["mapping_model"].predict(normals, body, category, ctx))
+        partial = timed("back_projection", lambda: self.back_project(body.camera or framed.camera, mapping))
+        obs = Observations(framing, normals, body, mapping, partial)
+        prior = timed("garment_prior", lambda: st["garment_prior"].fit(obs, ctx))
+        body_refined = timed("body_refiner", lambda: st["body_refiner"].refine(obs, ctx))
         obs_refined = replace(obs, body=body_refined)
-        garment = timed(
-            "garment_refiner",
-            lambda: st["garment_refiner"].refine(prior.posed, prior.rest, obs_refined, body_refined),
-        )
-        _check_finite_vertices(garment.mesh.vertices)
-        return Reconstruction(obs, prior, garment, body_refined, timings)
+        garment = timed("garment_refiner", lambda: st["garment_refiner"].refine(prior, obs_refined, ctx))
+        _check_finite_vertices(garment.posed.mesh.vertices)
+        return Reconstruction(obs, prior, garment.posed, garment.rest, body_refined, timings)
 
     def back_project(self, camera: Any, mapping: Any) -> PartialUVMap:
         """Assemble U~ and M~ from the mapping output (paper Sec. 4.2)."""
@@ -163,10 +175,21 @@ class Pipeline:
             rule=self.settings.uv_cell_rule,
             sigma_cells=self.settings.uv_cell_sigma,
         )
-        silhouettes = {"front": np.asarray(mapping.mask_front, bool)}
-        if self.settings.use_back_view:
-            silhouettes["back"] = np.asarray(mapping.mask_back, bool)
-        return PartialUVMap(positions, mask, camera, silhouettes)
+        return PartialUVMap(positions, mask, ("front", "back") if self.settings.use_back_view else ("front",))
+
+
+def _settings(node: Any) -> PipelineSettings:
+    """``PipelineSettings`` from a settings instance, a mapping of its fields (an OmegaConf node is
+    resolved) or ``None`` (the defaults)."""
+    if node is None:
+        return PipelineSettings()
+    if isinstance(node, PipelineSettings):
+        return node
+    if type(node).__module__.startswith("omegaconf"):
+        from omegaconf import OmegaConf
+
+        node = OmegaConf.to_container(node, resolve=True)
+    return PipelineSettings(**dict(node))
 
 
 def _with_uv_resolution(settings: PipelineSettings, prior: Any) -> PipelineSettings:
@@ -185,9 +208,9 @@ def _with_uv_resolution(settings: PipelineSettings, prior: Any) -> PipelineSetti
 
 
 def _check_finite_vertices(vertices: Any) -> None:
-    from dmap._checks import to_numpy
+    import numpy as np
 
-    arr = to_numpy(vertices)
+    arr = np.asarray(vertices)
     if arr.size == 0 or not math.isfinite(float(arr.sum())):
         from dmap.errors import NumericalError
 

@@ -7,7 +7,9 @@ third-party entry point that fails to load produces a warning naming its distrib
 exception. Set ``DMAP_DISABLE_PLUGIN_AUTOLOAD=1`` to load only the entry points of the ``dmap``
 distribution itself (for tests, or to debug a broken install). :meth:`ComponentRegistry.create`
 checks what a factory returns against its stage's protocol, so a plugin whose method is missing or
-takes other arguments fails when it is built, naming the plugin and the method, not mid-run.
+takes other arguments (every stage method takes the run context ``ctx`` last), or that still
+defines the per-input ``begin`` hook the pipeline no longer calls, fails when it is built, naming
+the plugin and the method, not mid-run.
 """
 
 from __future__ import annotations
@@ -141,19 +143,70 @@ class ComponentRegistry:
     def __len__(self) -> int:
         return len(self._components)
 
+    def config(self, stage: str, node: Any) -> Any:
+        """The config dataclass instance of the component that ``node`` selects for ``stage``.
+
+        Args:
+            stage: one of :data:`STAGES`.
+            node: a component's config dataclass instance (returned as it is), a mapping of its
+                settings with its ``name`` (a dict, or an OmegaConf node of a composed config,
+                resolved here), or a bare name (the component's defaults).
+
+        Raises:
+            UnknownComponentError: no component of that name.
+            ConfigError: a setting the component does not have, or a missing required value.
+        """
+        if isinstance(node, str):
+            return self.get(stage, node).config_class(name=node)
+        if dataclasses.is_dataclass(node) and not isinstance(node, type):
+            self.get(stage, getattr(node, "name"))
+            return node
+        data = _plain_mapping(node, stage)
+        component = self.get(stage, data.get("name", ""))
+        known = {f.name for f in dataclasses.fields(component.config_class)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"{stage} {component.name!r} has no setting {unknown[0]!r}; settings: "
+                              f"{', '.join(sorted(known))}")
+        return component.config_class(**data)
+
     def create(self, stage: str, config: Any) -> Any:
         """Build the implementation selected by ``config.name`` for ``stage``.
+
+        Args:
+            stage: one of :data:`STAGES`.
+            config: the component's config dataclass instance, a dict of it with its ``name``, or a
+                bare name (its defaults).
 
         Raises:
             UnknownComponentError: no component of that name.
             PluginError: the built object lacks a method of the stage's protocol, or one of its
                 methods cannot be called with the protocol's arguments (:func:`check_implementation`).
         """
+        if isinstance(config, str):
+            config = self.config(stage, config)
         name = config["name"] if isinstance(config, dict) else getattr(config, "name")
         component = self.get(stage, name)
         impl = component.factory(config)
         check_implementation(stage, impl, f"plugin {component.package}: {stage} {name!r}")
         return impl
+
+
+def _plain_mapping(node: Any, stage: str) -> dict[str, Any]:
+    """A dict of ``node``'s settings (an OmegaConf node resolved, its missing values refused)."""
+    if type(node).__module__.startswith("omegaconf"):
+        from omegaconf import OmegaConf
+        from omegaconf.errors import MissingMandatoryValue
+
+        try:
+            return OmegaConf.to_container(node, resolve=True, throw_on_missing=True)  # type: ignore[return-value]
+        except MissingMandatoryValue as exc:
+            key = getattr(exc, "full_key", "") or stage
+            raise ConfigError(f"missing required value {key}: set it on the command line, e.g. {key}=...") from None
+    if isinstance(node, dict):
+        return dict(node)
+    raise ConfigError(f"{stage}: expected a component config (a dataclass, a mapping with 'name' or a name), "
+                      f"got {type(node).__name__}")
 
 
 def protocol_methods(stage: str) -> dict[str, inspect.Signature]:
@@ -197,6 +250,10 @@ def check_implementation(stage: str, impl: Any, where: str | None = None) -> Non
     """
     where = where or stage
     cls = type(impl).__name__
+    if callable(getattr(impl, "begin", None)):
+        raise PluginError(f"{where}: {cls} defines begin(), which dmap no longer calls; per-input data comes in "
+                          "the ctx argument of every stage method (dmap.types.RunContext): read it there and "
+                          "remove begin")
     for method_name, expected in protocol_methods(stage).items():
         call = f"{method_name}{_call_text(expected)}"
         method = getattr(impl, method_name, None)
@@ -211,6 +268,8 @@ def check_implementation(stage: str, impl: Any, where: str | None = None) -> Non
             continue
         problem = _call_problem(expected, actual)
         if problem:
+            if "ctx" in expected.parameters and "ctx" not in actual.parameters:
+                problem += "; every stage method takes the run context last (ctx: dmap.types.RunContext)"
             raise PluginError(f"{where}: {cls}.{method_name}{_call_text(actual)} cannot be called as {call}: {problem}")
 
 

@@ -61,15 +61,15 @@ class ImageInput:
         camera: the camera that took the image (:class:`~dmap.geometry.camera.Camera`), used to render
             the body and to back-project pixels, or ``None``; for a photo the body estimator frames one.
         category: garment category if known, else ``None`` (the segmenter decides).
-        ground_truth: synthetic samples only: the sample's ground truth (a ``dmap.synth`` sample).
-            Oracle test doubles read it; real estimators never look at it.
         name: a label for outputs and logs.
+
+    A synthetic sample's ground truth is not part of the input: it rides beside it, in
+    :class:`RunContext`.
     """
 
     image: Array
     camera: Camera | None = None
     category: str | None = None
-    ground_truth: Any = None
     name: str = "input"
 
     def __post_init__(self) -> None:
@@ -116,6 +116,35 @@ class Segmentation:
                 "Segmentation.garment_mask is empty: the segmenter found no garment; "
                 "check the image or pass a mask"
             )
+
+
+@dataclass(frozen=True)
+class Framing:
+    """Output of the framer: the input in the frame the networks take (between segmenter and
+    normal estimator).
+
+    Attributes:
+        input: the framed input: the image cropped and scaled so that the person fills the
+            networks' image, and the camera of that crop (the crop of an orthographic camera is
+            an orthographic camera); unchanged by the ``identity`` framer.
+        segmentation: the segmentation in the framed image (same ``(H, W)`` as ``input.image``).
+        to_source: ``(3, 3)`` float, the homogeneous map from framed pixel coordinates
+            ``(x, y, 1)`` (``docs/conventions.md``) to those of the original image, with which
+            results are mapped back onto it; the identity when nothing was framed.
+    """
+
+    input: ImageInput
+    segmentation: Segmentation
+    to_source: Array = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self) -> None:
+        check_array("Framing", "to_source", self.to_source, (3, 3), "float")
+        image, mask = self.input.size, tuple(self.segmentation.garment_mask.shape)
+        if image != mask:
+            from dmap.errors import InputError
+
+            raise InputError(f"Framing: the framed image is {image[0]}x{image[1]} but its garment mask is "
+                             f"{mask[0]}x{mask[1]}; frame both the same way")
 
 
 @dataclass(frozen=True)
@@ -236,21 +265,23 @@ class PartialUVMap:
         positions: U~, ``(2, 3, R, R)`` float, world position (metres) of each observed UV cell;
             panel 0 = front, 1 = back; unobserved cells hold the sentinel -1.
         mask: M~, ``(2, R, R)`` bool, observed cells.
-        camera: the camera the pixels were back-projected with, or ``None``.
-        silhouettes: ``{"front": (H, W) bool, "back": (H, W) bool}``, the garment masks of the
-            views that were back-projected (the back one as the back view sees it), or ``None``.
-            A prior may use them as a free-space constraint (the garment is not outside them).
+        views: the views whose pixels were back-projected, a non-empty subset of :data:`VIEWS` in
+            that order (``("front",)`` for the front-only ablation). Their garment masks and the
+            camera are in :class:`Observations` (``silhouettes``, ``camera``).
     """
 
     positions: Array
     mask: Array
-    camera: Any = None
-    silhouettes: Any = None
+    views: tuple[str, ...] = VIEWS
 
     def __post_init__(self) -> None:
         s: dict[str, int] = {}
         check_array("PartialUVMap", "positions", self.positions, (2, 3, "R", "R"), "float", s)
         check_array("PartialUVMap", "mask", self.mask, (2, "R", "R"), "bool", s)
+        if not self.views or tuple(v for v in VIEWS if v in self.views) != tuple(self.views):
+            from dmap.errors import InputError
+
+            raise InputError(f"PartialUVMap.views is {self.views!r}; give a non-empty subset of {VIEWS}, in that order")
         if not bool(self.mask.sum() > 0):
             from dmap.errors import InputError
 
@@ -341,23 +372,94 @@ class PosedGarment:
 
 
 @dataclass(frozen=True)
-class PriorResult:
-    """Output of the garment prior: rest garment and completed posed garment."""
+class GarmentEstimate:
+    """A garment in both its states: what the garment prior returns and the garment refiner refines.
+
+    Attributes:
+        rest: z*, M and G_rest (a refiner that refits the rest garment returns the new one).
+        posed: G, on the body in the world frame (same topology as ``rest.mesh``).
+        diagnostics: what the stage that made it reports about this estimate for inspection and
+            tests (e.g. ``disp``: ``timings`` per step, ``guidance``, ``carved``, ``cut``); no stage
+            reads it.
+    """
 
     rest: RestGarment
     posed: PosedGarment
+    diagnostics: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
 class Observations:
-    """Everything estimated from the image, as the refiners see it."""
+    """Everything estimated from the image, in the networks' frame: what the garment prior and the
+    refiners see.
 
-    input: ImageInput
-    segmentation: Segmentation
+    Attributes:
+        framing: the framed input and segmentation (:class:`Framing`).
+        normals: N_F and N_B.
+        body: the body estimate (S, D^b, camera).
+        mapping: C and D^g of both views.
+        partial_uv: U~ and M~.
+    """
+
+    framing: Framing
     normals: NormalMaps
     body: BodyEstimate
     mapping: MappingOutput
     partial_uv: PartialUVMap
+
+    @property
+    def input(self) -> ImageInput:
+        """The framed input."""
+        return self.framing.input
+
+    @property
+    def segmentation(self) -> Segmentation:
+        """The segmentation in the framed image."""
+        return self.framing.segmentation
+
+    @property
+    def category(self) -> str:
+        """The garment category: the input's when given, else the segmenter's."""
+        return self.input.category or self.segmentation.category
+
+    @property
+    def camera(self) -> Camera | None:
+        """The camera U~ was back-projected with: the body estimate's, else the input's."""
+        return self.body.camera or self.input.camera
+
+    @property
+    def silhouettes(self) -> dict[str, Array]:
+        """``{view: (H, W) bool}``, the garment masks of the views in ``partial_uv.views`` (the back
+        one as the back view sees it, mirrored): a prior may use them as free space (the garment
+        is not outside them)."""
+        return {view: getattr(self.mapping, f"mask_{view}") for view in self.partial_uv.views}
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """What one reconstruction knows besides the stage inputs; every stage method receives it last.
+
+    Stages keep no per-input state: what depends on the input comes through a method's arguments
+    or this context, so one pipeline may reconstruct several inputs at once.
+
+    Attributes:
+        input: the input as given to the pipeline (before the framer).
+        ground_truth: synthetic samples only: the sample (``dmap.synth.dataset.SyntheticSample``),
+            read by the oracle test doubles, the baselines that borrow its pattern, and scoring
+            (``dmap.evaluate.score``); ``None`` for a photo. Real estimators never look at it.
+        seed: the run's seed (``seed`` of the reconstruct config); a stage that draws random
+            numbers per input seeds them from it (with its own seed and the input's name).
+    """
+
+    input: ImageInput
+    ground_truth: Any = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.input, ImageInput):
+            from dmap.errors import InputError
+
+            raise InputError(f"RunContext.input must be an ImageInput, got {type(self.input).__name__}")
 
 
 @dataclass(frozen=True)
@@ -366,14 +468,16 @@ class Reconstruction:
 
     Attributes:
         observations: all intermediate estimates.
-        prior: rest and completed garment from DISP.
-        garment: the final garment (refined, or the prior's posed garment without refinement).
+        prior: rest and completed garment from the garment prior (DISP).
+        garment: the final posed garment (refined, or the prior's without refinement).
+        rest: the final rest garment (refitted by the garment refiner, or the prior's).
         body: the final body (refined or estimated).
         timings: seconds per stage.
     """
 
     observations: Observations
-    prior: PriorResult
+    prior: GarmentEstimate
     garment: PosedGarment
+    rest: RestGarment
     body: BodyEstimate
     timings: Mapping[str, float] = field(default_factory=dict)

@@ -116,16 +116,11 @@ def colour_bar(height: int, width: int = 14) -> np.ndarray:
 
 def front_only_pipeline(resolution: int, registry=None):
     """Oracle estimators, ``nearest_fill`` prior, no refinement, U~ from the front view only."""
-    from dmap.pipeline import Pipeline, PipelineSettings
-    from dmap.registry import STAGES, default_registry
+    from dmap.pipeline import PipelineSettings
+    from dmap.testing import oracle_pipeline
 
-    registry = registry or default_registry()
-    configs = {}
-    for s in STAGES:
-        name = "none" if s.endswith("refiner") else ("nearest_fill" if s == "garment_prior" else "oracle")
-        configs[s] = registry.get(s, name).config_class(name=name)
-    return Pipeline.from_configs(configs, PipelineSettings(uv_resolution=resolution, use_back_view=False),
-                                 registry=registry)
+    return oracle_pipeline(PipelineSettings(uv_resolution=resolution, use_back_view=False), registry,
+                           garment_prior="nearest_fill")
 
 
 def disp_prior(config, registry=None):
@@ -225,10 +220,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
         gt_v = sample.garment_vertices
         gt_f = np.asarray(sample.garment.mesh_faces, np.int64)
         gt_uv, gt_mask = sample.uv_map(R)
-        recon = pipeline.run(sample.to_input())  # front-only U~ completed by nearest_fill
+        run = sample.to_context()
+        recon = pipeline.run(run)  # front-only U~ completed by nearest_fill
         partial = recon.observations.partial_uv
         nearest = recon.prior.posed
-        disp = prior.fit(partial, sample.category, recon.observations.body).posed
+        completed = prior.fit(recon.observations, run)
+        disp = completed.posed
         entry = {"category": sample.category, "index": sample.index, "uv_resolution": R,
                  "observed_cells": int(np.asarray(partial.mask).sum()), "panel_cells": int(gt_mask.sum())}
         errs = {}
@@ -240,7 +237,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
                           "vertex_error_mean_cm": float(100 * errs[key][2].mean()),
                           "vertex_error_p95_cm": float(100 * np.quantile(errs[key][2], 0.95)),
                           "vertices": int(len(v))}
-        entry["disp_timings_s"] = {k: float(t) for k, t in prior.timings.items()}
+        entry["disp_timings_s"] = {k: float(t) for k, t in completed.diagnostics["timings"].items()}
         vmax_cm = args.max_error_cm or max(0.1, max(100 * np.quantile(e[2], 0.95) for e in errs.values()))
         entry["heat_map_max_cm"] = float(vmax_cm)
 

@@ -79,8 +79,9 @@ def markdown(summary: dict) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from dmap.cli.config import compose, pipeline_from_config, require_values, store_configs
+    from dmap.cli.config import compose, require_values, store_configs
     from dmap.evaluate import choose_samples
+    from dmap.pipeline import Pipeline
     from dmap.registry import STAGES
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -89,12 +90,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     registry = store_configs()
     cfg = compose("reconstruct", overrides, registry)
     require_values(cfg, list(STAGES))
-    pipeline = pipeline_from_config(cfg, registry)
+    pipeline = Pipeline.from_config(cfg, registry)
     rows = []
     for sample in choose_samples(args.data, args.split, args.per_category, args.categories):
-        result = pipeline.run(sample.to_input())
+        result = pipeline.run(sample.to_context())
         row = {"category": sample.category, "index": sample.index,
-               "reconstruction": welded_quality(result.prior.rest.mesh),
+               "reconstruction": welded_quality(result.rest.mesh),
                "truth": welded_quality(sample.garment_mesh(sample.rest_vertices))}
         rows.append(row)
         r = row["reconstruction"]

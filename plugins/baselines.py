@@ -65,7 +65,6 @@ def nearest_fill(partial_uv: np.ndarray, partial_mask: np.ndarray, panel_mask: n
 
 class NearestFillPrior:
     stage = "garment_prior"
-    _input = None
 
     def __init__(self, config: NearestFillConfig) -> None:
         self.isp = None
@@ -76,29 +75,26 @@ class NearestFillPrior:
             set_threads(config.threads)
             self.isp = load_isp_weights(config.weights, "cpu")
 
-    def begin(self, inp) -> None:
-        self._input = inp
-
-    def fit(self, partial, category, body):
+    def fit(self, observations, ctx):
         from dmap.geometry.garment import posed_mesh_from_uv_map
-        from dmap.types import PosedGarment, PriorResult
+        from dmap.types import GarmentEstimate, PosedGarment
 
+        partial = observations.partial_uv
         if self.isp is not None:
             from dmap.disp.fit import rest_garment as fit_rest_garment
 
-            rest_garment = fit_rest_garment(self.isp, partial, category, body)
+            rest_garment = fit_rest_garment(self.isp, partial, observations.category, observations.body)
         else:
             from dmap.testing import true_rest_garment
 
-            truth = getattr(self._input, "ground_truth", None)
-            if truth is None:
+            if ctx.ground_truth is None:
                 raise InputError("garment_prior=nearest_fill uses the ground-truth pattern; it needs a synthetic "
                                  "sample (or set garment_prior.rest_from=isp)")
-            rest_garment = true_rest_garment(truth, partial.resolution)
+            rest_garment = true_rest_garment(ctx.ground_truth, partial.resolution)
         panel_mask, rest = rest_garment.panel_mask, rest_garment.mesh
         filled = nearest_fill(np.asarray(partial.positions), np.asarray(partial.mask), panel_mask)
         posed = posed_mesh_from_uv_map(rest, filled, panel_mask)
-        return PriorResult(rest_garment, PosedGarment(posed, filled, panel_mask))
+        return GarmentEstimate(rest_garment, PosedGarment(posed, filled, panel_mask))
 
 
 def _make_nearest_fill(config) -> NearestFillPrior:

@@ -107,7 +107,7 @@ class BackNormalModel:
         self.net = _onnx(cfg.model_path, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
         self.sampling = cfg.sampling
 
-    def predict(self, normals, body, category):
+    def predict(self, normals, body, category, ctx):
         from dmap.mapping.predict import predict_back_normals
 
         return predict_back_normals(self.net, normals, body, category, self.sampling)
@@ -123,7 +123,7 @@ class MappingModel:
         self.net = _onnx(cfg.model_path, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
         self.settings = cfg.inference
 
-    def predict(self, normals, body, category):
+    def predict(self, normals, body, category, ctx):
         from dmap.mapping.predict import predict_mapping
 
         return predict_mapping(self.net, normals, body, category, self.settings)

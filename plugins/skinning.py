@@ -61,7 +61,6 @@ class IspSkinningConfig:
 
 class IspSkinningPrior:
     stage = "garment_prior"
-    _input = None
 
     def __init__(self, config: IspSkinningConfig) -> None:
         self.k = int(config.k)
@@ -74,36 +73,30 @@ class IspSkinningPrior:
             set_threads(config.threads)
             self.isp = load_isp_weights(config.weights, "cpu")
 
-    def begin(self, inp) -> None:
-        self._input = inp
-
-    def _truth(self):
-        truth = getattr(self._input, "ground_truth", None)
-        if truth is None:
-            raise InputError("garment_prior=isp_skinning with rest_from=oracle uses the ground-truth rest garment; "
-                             "it needs a synthetic sample")
-        return truth
-
-    def fit(self, partial, category, body):
+    def fit(self, observations, ctx):
         from dmap.geometry.skinning import skin_rest_garment
-        from dmap.types import GarmentMeshData, PosedGarment, PriorResult
+        from dmap.types import GarmentEstimate, GarmentMeshData, PosedGarment
 
-        params = getattr(body, "params", None) or {}
+        body, partial = observations.body, observations.partial_uv
+        params = body.params
         if "shape" not in params or "pose" not in params:
             raise InputError(f"garment_prior=isp_skinning needs a body estimate with 'shape' and 'pose' "
                              f"parameters (anny), got {sorted(params)}")
         if self.isp is not None:
             from dmap.disp.fit import rest_garment
 
-            rest = rest_garment(self.isp, partial, category, body)
+            rest = rest_garment(self.isp, partial, observations.category, body)
         else:
             from dmap.testing import true_rest_garment
 
-            rest = true_rest_garment(self._truth(), partial.resolution)
+            if ctx.ground_truth is None:
+                raise InputError("garment_prior=isp_skinning with rest_from=oracle uses the ground-truth rest "
+                                 "garment; it needs a synthetic sample")
+            rest = true_rest_garment(ctx.ground_truth, partial.resolution)
         m = rest.mesh
         posed = skin_rest_garment(m, body, k=self.k, smoothing=self.smoothing)
         posed_mesh = GarmentMeshData(m.category, posed, m.panel_uv, m.panel_side, m.faces, m.vertex_of_panel)
-        return PriorResult(rest, PosedGarment(posed_mesh))
+        return GarmentEstimate(rest, PosedGarment(posed_mesh))
 
 
 def _make_isp_skinning(config) -> IspSkinningPrior:

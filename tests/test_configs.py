@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from omegaconf import OmegaConf
 
-from dmap.cli.config import compose, component_config, store_configs
+from dmap.cli.config import compose, store_configs
 from dmap.errors import ConfigError
-from dmap.pipeline import Pipeline, PipelineSettings
+from dmap.pipeline import Pipeline
 from dmap.registry import STAGES, build_registry, resolve_asset
 
 REGISTRY = build_registry(autoload=False)
@@ -19,9 +18,7 @@ OPTIONS = [(stage, name) for stage in STAGES for name in REGISTRY.names(stage)]
 
 
 def _build(cfg):
-    configs = {s: component_config(cfg[s], REGISTRY, s) for s in STAGES}
-    settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline))
-    return Pipeline.from_configs(configs, settings, REGISTRY)
+    return Pipeline.from_config(cfg, REGISTRY)
 
 
 WITHOUT_SHIPPED_WEIGHTS: set[tuple[str, str]] = {

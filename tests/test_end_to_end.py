@@ -11,10 +11,10 @@ import pytest
 
 from conftest import script
 from dmap.errors import NumericalError
-from dmap.io import load_input, write_reconstruction
-from dmap.pipeline import Pipeline
-from dmap.registry import STAGES, build_registry
-from dmap.types import GarmentMeshData, PosedGarment
+from dmap.io import load_context, write_reconstruction
+from dmap.registry import build_registry
+from dmap.testing import oracle_pipeline
+from dmap.types import GarmentEstimate, GarmentMeshData, PosedGarment
 
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 
@@ -53,20 +53,13 @@ def registry():
     return build_registry(autoload=False)
 
 
-def _oracle_pipeline(registry, **overrides):
-    configs = {s: registry.get(s, "none" if s.endswith("refiner") else "oracle").config_class(
-        name="none" if s.endswith("refiner") else "oracle") for s in STAGES}
-    configs.update(overrides)
-    return Pipeline.from_configs(configs, registry=registry)
-
-
 @pytest.mark.parametrize("category", ["skirt", "trousers", "shirt", "open_shirt"])
 def test_partial_uv_map_from_ground_truth_mapping(registry, category):
     """Back-projection of the true mapping fills most of the true panel mask, at the true positions."""
-    inp = load_input(FIXTURE / category / "000000.npz")
-    result = _oracle_pipeline(registry).run(inp)
+    run = load_context(FIXTURE / category / "000000.npz")
+    result = oracle_pipeline(registry=registry).run(run)
     partial = result.observations.partial_uv
-    gt_uv, gt_mask = inp.ground_truth.uv_map(partial.resolution)
+    gt_uv, gt_mask = run.ground_truth.uv_map(partial.resolution)
     observed = np.asarray(partial.mask)
     from scipy.ndimage import binary_dilation
 
@@ -80,13 +73,13 @@ def test_partial_uv_map_from_ground_truth_mapping(registry, category):
 
 def test_nan_during_refinement_fails_cleanly(registry, tmp_path):
     class NaNRefiner:  # a refiner whose optimisation diverged
-        def refine(self, garment, rest, observations, body):
-            return PosedGarment(_nan_mesh(garment.mesh))
+        def refine(self, garment, observations, ctx):
+            return GarmentEstimate(garment.rest, PosedGarment(_nan_mesh(garment.posed.mesh)))
 
-    pipeline = _oracle_pipeline(registry)
+    pipeline = oracle_pipeline(registry=registry)
     pipeline.stages["garment_refiner"] = NaNRefiner()
     with pytest.raises(NumericalError, match="NaN or infinite vertices"):
-        pipeline.run(load_input(FIXTURE / "skirt" / "000000.npz"))
+        pipeline.run(load_context(FIXTURE / "skirt" / "000000.npz"))
 
 
 def _nan_mesh(m):
@@ -99,7 +92,7 @@ def _nan_mesh(m):
 
 
 def test_failed_write_leaves_nothing(registry, tmp_path, monkeypatch):
-    result = _oracle_pipeline(registry).run(load_input(FIXTURE / "shirt" / "000000.npz"))
+    result = oracle_pipeline(registry=registry).run(load_context(FIXTURE / "shirt" / "000000.npz"))
     import dmap.io as io
 
     def boom(*a, **k):

@@ -27,7 +27,7 @@ class _Seg:
     def __init__(self, cfg):
         self.cfg = cfg
 
-    def segment(self, inp):
+    def segment(self, inp, ctx):
         raise NotImplementedError
 
 
@@ -166,7 +166,26 @@ class _SegWrongArity:
     def __init__(self, cfg):
         pass
 
-    def segment(self, image, mask):
+    def segment(self, image, mask, ctx):
+        raise NotImplementedError
+
+
+class _SegWithoutContext:  # a plugin written for the protocol before the run context
+    def __init__(self, cfg):
+        pass
+
+    def segment(self, inp):
+        raise NotImplementedError
+
+
+class _SegWithBegin:  # per-input state through the hook dmap no longer calls
+    def __init__(self, cfg):
+        pass
+
+    def begin(self, inp):
+        self.inp = inp
+
+    def segment(self, inp, ctx):
         raise NotImplementedError
 
 
@@ -181,14 +200,19 @@ class _SegFlexible:
     def __init__(self, cfg):
         pass
 
-    def segment(self, inp, *, scale=1.0):  # an extra parameter with a default is fine
+    def segment(self, inp, ctx, *, scale=1.0):  # an extra parameter with a default is fine
         raise NotImplementedError
 
 
 @pytest.mark.parametrize("impl,needle", [
-    (_SegNoMethod, "_SegNoMethod has no method segment(inp), which the segmenter stage calls"),
-    (_SegWrongArity, "_SegWrongArity.segment(image, mask) cannot be called as segment(inp): "
-                     "missing a required argument: 'mask'"),
+    (_SegNoMethod, "_SegNoMethod has no method segment(inp, ctx), which the segmenter stage calls"),
+    (_SegWrongArity, "_SegWrongArity.segment(image, mask, ctx) cannot be called as segment(inp, ctx): "
+                     "missing a required argument: 'ctx'"),
+    (_SegWithoutContext, "_SegWithoutContext.segment(inp) cannot be called as segment(inp, ctx): too many "
+                         "positional arguments; every stage method takes the run context last (ctx: "
+                         "dmap.types.RunContext)"),
+    (_SegWithBegin, "_SegWithBegin defines begin(), which dmap no longer calls; per-input data comes in the ctx "
+                    "argument of every stage method"),
     (_SegAttribute, "_SegAttribute.segment is not callable"),
 ])
 def test_create_checks_the_protocol_methods(impl, needle):

@@ -8,7 +8,6 @@ and a wrongly typed override fails at composition.
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from typing import Any, Sequence
 
@@ -155,29 +154,3 @@ def _find_missing(cfg: Any, key: str) -> str | None:
             if found:
                 return found
     return None
-
-
-def component_config(cfg_node: Any, registry: ComponentRegistry, stage: str) -> Any:
-    """Turn the composed node of ``stage`` into the component's config dataclass instance."""
-    from omegaconf import OmegaConf
-
-    name = cfg_node["name"]
-    component = registry.get(stage, name)
-    data = OmegaConf.to_container(cfg_node, resolve=True, throw_on_missing=True)
-    known = {f.name for f in dataclasses.fields(component.config_class)}
-    unknown = set(data) - known
-    if unknown:
-        raise ConfigError(f"{stage} {name!r} has no setting {sorted(unknown)[0]!r}; settings: {', '.join(sorted(known))}")
-    return component.config_class(**data)
-
-
-def pipeline_from_config(cfg: Any, registry: ComponentRegistry) -> Any:
-    """The ``Pipeline`` of a composed ``reconstruct`` config: each stage's component from its node,
-    the ``pipeline`` node as ``PipelineSettings``."""
-    from omegaconf import OmegaConf
-
-    from dmap.pipeline import Pipeline, PipelineSettings
-
-    configs = {stage: component_config(cfg[stage], registry, stage) for stage in STAGES}
-    settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True))
-    return Pipeline.from_configs(configs, settings, registry)

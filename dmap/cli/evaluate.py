@@ -44,16 +44,17 @@ def run(cfg: Any, overrides: Sequence[str] = ()) -> Path:
     """
     from omegaconf import OmegaConf
 
-    from dmap.cli.config import pipeline_from_config, require_values, store_configs
+    from dmap.cli.config import require_values, store_configs
     from dmap.evaluate import choose_samples, evaluate_pipeline, markdown_table, summarise, write_results
+    from dmap.pipeline import Pipeline
     from dmap.registry import STAGES
 
     registry = store_configs()
     require_values(cfg, ["output_dir"])
     split, per_category, categories = sample_choice(cfg)
     samples = choose_samples(str(cfg.data), split, per_category, categories)
-    pipeline = pipeline_from_config(cfg, registry)
-    results = evaluate_pipeline(pipeline, samples, log=lambda s: print(s, file=sys.stderr))
+    pipeline = Pipeline.from_config(cfg, registry)
+    results = evaluate_pipeline(pipeline, samples, log=lambda s: print(s, file=sys.stderr), seed=int(cfg.seed))
     reconstruction = [o for o in overrides if _key(o) not in SAMPLE_KEYS and not _key(o).startswith("hydra.")]
     title = cfg.title or (" ".join(reconstruction) or "defaults")
     chosen = {s: cfg[s].name for s in STAGES}

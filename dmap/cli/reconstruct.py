@@ -27,25 +27,23 @@ def run(cfg: Any) -> Path:
     """Run the reconstruction described by a composed config; returns the output directory."""
     from omegaconf import OmegaConf
 
-    from dmap.cli.config import component_config, require_values, store_configs
+    from dmap.cli.config import require_values, store_configs
     from dmap.evaluate import score
-    from dmap.io import load_input, write_reconstruction
-    from dmap.pipeline import Pipeline, PipelineSettings
+    from dmap.io import load_context, write_reconstruction
+    from dmap.pipeline import Pipeline
     from dmap.registry import STAGES
 
     registry = store_configs()
     require_values(cfg, ["input", "output_dir", *STAGES])
-    configs = {stage: component_config(cfg[stage], registry, stage) for stage in STAGES}
-    settings = PipelineSettings(**OmegaConf.to_container(cfg.pipeline, resolve=True))
     out_dir = Path(str(cfg.output_dir))
     # Hydra's own files in its run directory (the job log, .hydra/) do not count as results
     if out_dir.exists() and any(p for p in out_dir.iterdir() if not p.name.startswith(".") and p.suffix != ".log") \
             and not cfg.overwrite:
         fail(f"output directory {out_dir} is not empty; choose another output_dir or pass overwrite=true", 2)
-    inp = load_input(str(cfg.input), registry)
-    pipeline = Pipeline.from_configs(configs, settings, registry)
-    result = pipeline.run(inp, log=lambda line: print(line, file=sys.stderr))
-    metrics = None if inp.ground_truth is None else score(result.garment.mesh, inp.ground_truth)
+    ctx = load_context(str(cfg.input), registry, seed=int(cfg.seed))
+    pipeline = Pipeline.from_config(cfg, registry)
+    result = pipeline.run(ctx, log=lambda line: print(line, file=sys.stderr))
+    metrics = None if ctx.ground_truth is None else score(result.garment.mesh, ctx.ground_truth)
     write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False), metrics=metrics)
     print(f"wrote {out_dir}")
     return out_dir

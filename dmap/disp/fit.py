@@ -47,8 +47,9 @@ class DISPFit:
     """What :func:`fit` returns.
 
     Attributes:
-        result: ``PriorResult``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
-            ``posed = PosedGarment(G, U^ (2, 3, R, R), mask (2, R, R))``.
+        result: ``GarmentEstimate``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
+            ``posed = PosedGarment(G, U^ (2, 3, R, R), mask (2, R, R))``, its ``diagnostics`` the
+            other fields of this fit (``timings``, ``guidance``, ``carved``, ``cut``).
         timings: seconds of each step (keys :data:`STEP_NAMES` and the optional ones).
         guidance: the ``DISPGuidance`` of the completion (its ``history`` is ``L`` per step).
         carved: ``(2, R, R)`` bool cells that carving marked as outside the panels (``None`` when
@@ -210,28 +211,31 @@ def outside(silhouette: Any, points: Any) -> Any:
     return silhouette(points, reduce="max" if silhouette.occluder_depth else "min")
 
 
-def silhouette_distance(partial: Any, body: Any = None) -> Any:
-    """The free-space distance images from the partial map's camera and garment masks.
+def silhouette_distance(camera: Any, silhouettes: Any, body: Any = None) -> Any:
+    """The free-space distance images from the camera and the garment masks of the views.
 
-    With ``body`` (``free_space_occlusion``), its depth images of the views that have a mask mark
-    where the body hides fabric.
+    Args:
+        camera: the camera U~ was back-projected with (``Observations.camera``).
+        silhouettes: ``{view: (H, W) bool}`` of the back-projected views (``Observations.silhouettes``).
+        body: with it (``free_space_occlusion``), its depth images of the views that have a mask
+            mark where the body hides fabric.
 
     Returns:
         A ``dmap.geometry.silhouette.SilhouetteDistance``.
 
     Raises:
-        InputError: the partial map carries no camera or masks, or they do not fit together.
+        InputError: no camera or masks, or they do not fit together.
     """
     from dmap.geometry.silhouette import SilhouetteDistance
 
-    if getattr(partial, "camera", None) is None or not getattr(partial, "silhouettes", None):
-        raise InputError("garment_prior.guidance.silhouette_weight > 0 needs the camera and garment masks with the "
-                         "partial UV map (the pipeline's back-projection provides them); set it to 0")
+    if camera is None or not silhouettes:
+        raise InputError("garment_prior.guidance.silhouette_weight > 0 needs the camera and garment masks of the "
+                         "observations (the pipeline passes them); set it to 0")
     occluders = None
     if body is not None:
-        occluders = {view: getattr(body, f"depth_{view}") for view in partial.silhouettes}
+        occluders = {view: getattr(body, f"depth_{view}") for view in silhouettes}
     try:
-        return SilhouetteDistance(partial.camera, partial.silhouettes, occluders)
+        return SilhouetteDistance(camera, silhouettes, occluders)
     except ValueError as exc:
         raise InputError(f"garment_prior.guidance.silhouette_weight: {exc}") from None
 
@@ -491,14 +495,14 @@ def cut(isp: ISPWeights, settings: DISPSettings, partial: Any, category: str, an
 
 
 # ------------------------------------------------------------------------------ the whole fit
-def fit(weights: DISPWeights, settings: DISPSettings, partial: Any, category: str, body: Any) -> DISPFit:
+def fit(weights: DISPWeights, settings: DISPSettings, partial: Any, category: str, body: Any,
+        camera: Any = None, silhouettes: Any = None) -> DISPFit:
     """Recover z*, M, G_rest from M~ and complete U~ into U^ and G (paper Sec. 4.3.1-2).
 
     Args:
         weights: the loaded bundle.
         settings: the DISP settings.
-        partial: ``PartialUVMap``: U~ ``(2, 3, R, R)`` metres and M~ ``(2, R, R)`` bool (and the camera
-            and garment masks, for the free-space term, carving and the cut).
+        partial: ``PartialUVMap``: U~ ``(2, 3, R, R)`` metres and M~ ``(2, R, R)`` bool.
         category: garment category.
         body: the body estimate: a prior trained in the body frame (``DISPWeights.frame``)
             completes ``U~`` in the frame of this body (``dmap.geometry.frames.body_frame``); a
@@ -506,6 +510,9 @@ def fit(weights: DISPWeights, settings: DISPSettings, partial: Any, category: st
             body with the bundle's skinning settings, and adds that garment back; an anchored ISP
             places G_rest on it; its depth images mark where it hides fabric
             (``free_space_occlusion``).
+        camera, silhouettes: the camera and the garment masks of the back-projected views
+            (``Observations.camera``, ``Observations.silhouettes``), for the free-space term,
+            carving and the cut.
 
     Returns:
         The :class:`DISPFit`.
@@ -516,7 +523,7 @@ def fit(weights: DISPWeights, settings: DISPSettings, partial: Any, category: st
         NumericalError: NaN in the latent fit or the sampler, or an empty fitted panel.
     """
     from dmap.geometry.garment import posed_mesh_from_uv_map
-    from dmap.types import PosedGarment, PriorResult
+    from dmap.types import GarmentEstimate, PosedGarment
 
     w = weights
     frame = None  # the prior's frame (a body-frame prior), estimated before any work is done
@@ -532,14 +539,14 @@ def fit(weights: DISPWeights, settings: DISPSettings, partial: Any, category: st
     occluders = body if settings.free_space_occlusion else None
     silhouette = None
     if settings.guidance.silhouette_weight > 0:
-        silhouette = silhouette_distance(partial, occluders)
+        silhouette = silhouette_distance(camera, silhouettes, occluders)
     uv_map, uv_mask, guidance = complete(w, settings, partial, category, rest, body, frame, silhouette, timings)
 
     # 3b, 3c. (not in the paper) silhouette carving and cut of the pattern.
     carved = removed = None
     c = settings.carving
     if (c.distance > 0 or c.cut > 0) and silhouette is None:
-        silhouette = silhouette_distance(partial, occluders)
+        silhouette = silhouette_distance(camera, silhouettes, occluders)
     if c.distance > 0:
         t0 = time.perf_counter()
         rest, uv_map, uv_mask, carved = carve(w.isp, settings, partial, category, anchor, rest, uv_map, uv_mask,
@@ -555,4 +562,6 @@ def fit(weights: DISPWeights, settings: DISPSettings, partial: Any, category: st
     t0 = time.perf_counter()
     posed_mesh = posed_mesh_from_uv_map(rest.mesh, uv_map, uv_mask)
     timings["posed_mesh"] = time.perf_counter() - t0
-    return DISPFit(PriorResult(rest, PosedGarment(posed_mesh, uv_map, uv_mask)), timings, guidance, carved, removed)
+    diagnostics = {"timings": timings, "guidance": guidance, "carved": carved, "cut": removed}
+    result = GarmentEstimate(rest, PosedGarment(posed_mesh, uv_map, uv_mask), diagnostics)
+    return DISPFit(result, timings, guidance, carved, removed)

@@ -22,12 +22,11 @@ class DISPPrior:
 
     Attributes:
         weights, settings, device: as given.
-        timings: seconds of each step of the last :meth:`fit` (keys ``dmap.disp.fit.STEP_NAMES``).
-        last_guidance: the ``DISPGuidance`` of the last fit (its ``history`` is ``L`` per step).
-        last_carved: ``(2, R, R)`` bool cells that silhouette carving marked as outside the panels
-            in the last fit (``None`` when carving is off).
-        last_cut: ``(2, R, R)`` bool cells of ``M`` whose centre the silhouette cut removed in the
-            last fit (``None`` when the cut is off).
+
+    It keeps nothing of an input: what a fit reports besides its result is in the result's
+    ``diagnostics`` (``timings`` of each step, keys ``dmap.disp.fit.STEP_NAMES``; ``guidance``, the
+    ``DISPGuidance``, its ``history`` ``L`` per step; ``carved`` and ``cut``, ``(2, R, R)`` bool cells
+    that carving marked outside the panels and that the cut removed, ``None`` when off).
     """
 
     stage = "garment_prior"
@@ -36,10 +35,6 @@ class DISPPrior:
         self.weights = weights
         self.settings = settings
         self.device = device
-        self.timings: dict[str, float] = {}
-        self.last_guidance = None
-        self.last_carved = None
-        self.last_cut = None
 
     @classmethod
     def load(cls, location: str, settings: DISPSettings, device: str = "auto") -> "DISPPrior":
@@ -76,16 +71,19 @@ class DISPPrior:
         check_inputs(self.weights, partial, category)
         return rest_garment(self.weights.isp, partial, category, body, self.settings, timings)
 
-    def fit(self, partial: Any, category: str, body: Any) -> Any:
+    def fit(self, observations: Any, ctx: Any) -> Any:
         """Recover z*, M, G_rest from M~ and complete U~ into U^ and G (:func:`dmap.disp.fit.fit`).
 
+        Args:
+            observations: ``dmap.types.Observations``: U~ and M~, the category, the body, the camera
+                and the garment masks of the back-projected views.
+            ctx: the run context (not read: DISP needs no ground truth).
+
         Returns:
-            ``PriorResult``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)`` and
-            ``posed = PosedGarment(G, U^ (2, 3, R, R), mask (2, R, R))``.
+            ``GarmentEstimate``: ``rest = RestGarment(z* (D,), M (2, R, R), G_rest)``,
+            ``posed = PosedGarment(G, U^ (2, 3, R, R), mask (2, R, R))`` and the fit's ``diagnostics``.
         """
         from dmap.disp.fit import fit
 
-        out = fit(self.weights, self.settings, partial, category, body)
-        self.timings, self.last_guidance = out.timings, out.guidance
-        self.last_carved, self.last_cut = out.carved, out.cut
-        return out.result
+        return fit(self.weights, self.settings, observations.partial_uv, observations.category, observations.body,
+                   observations.camera, observations.silhouettes).result

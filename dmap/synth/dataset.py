@@ -254,11 +254,17 @@ class SyntheticSample:
     # -- conversions -----------------------------------------------------------------------
 
     def to_input(self) -> Any:
-        """The sample as a pipeline input (its shaded image, camera and ground truth)."""
+        """The sample as a pipeline input: its shaded image and camera (``dmap.types.ImageInput``)."""
         from dmap.types import ImageInput
 
-        return ImageInput(image=self.renders["rgb"], camera=self.camera, ground_truth=self,
-                          name=f"{self.category}_{self.index:06d}")
+        return ImageInput(image=self.renders["rgb"], camera=self.camera, name=f"{self.category}_{self.index:06d}")
+
+    def to_context(self, seed: int = 0) -> Any:
+        """The sample as a pipeline run: its input with the sample itself as the ground truth beside it
+        (``dmap.types.RunContext``), for the oracle stages and scoring."""
+        from dmap.types import RunContext
+
+        return RunContext(self.to_input(), ground_truth=self, seed=seed)
 
     # -- storage ---------------------------------------------------------------------------
 

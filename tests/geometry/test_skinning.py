@@ -151,20 +151,18 @@ def test_prior_rejects_unavailable_rest_sources(tmp_path):
 @pytest.mark.parametrize("prior_name", ["isp_skinning", "nearest_fill"])
 def test_baselines_with_the_isp_pattern_need_no_ground_truth(prior_name):
     """rest_from=isp: the shipped bundle's ISP fits the pattern to M~, so neither baseline reads the
-    sample's ground truth (it is removed from the input here) and both stay close to the garment."""
-    from types import SimpleNamespace
-
+    sample's ground truth (the run context has none here) and both stay close to the garment."""
     from dmap.evaluate import observe_with_oracles
     from dmap.registry import build_registry
     from dmap.synth.dataset import load_sample
+    from dmap.types import RunContext
 
     registry = build_registry(autoload=False)
     entry = registry.get("garment_prior", prior_name)
     prior = entry.factory(entry.config_class(name=prior_name, rest_from="isp", threads=1))
     truth = load_sample(FIXTURE / "shirt" / "000000.npz")
     observations = observe_with_oracles([truth], 64)[0]  # the oracles read the truth; the prior must not
-    prior.begin(SimpleNamespace(ground_truth=None))
-    result = prior.fit(observations.partial_uv, "shirt", observations.body)
+    result = prior.fit(observations, RunContext(truth.to_input()))
     assert result.rest.latent.shape[0] > 1  # z*, not the oracle's placeholder
     metrics = score(result.posed.mesh, truth)
     assert np.isfinite(list(metrics.values())).all()
@@ -172,24 +170,21 @@ def test_baselines_with_the_isp_pattern_need_no_ground_truth(prior_name):
 
 
 def test_isp_only_experiment_runs_end_to_end():
-    from omegaconf import OmegaConf
-
-    from dmap.cli.config import compose, component_config
-    from dmap.io import load_input
-    from dmap.pipeline import Pipeline, PipelineSettings
-    from dmap.registry import STAGES, build_registry
+    from dmap.cli.config import compose
+    from dmap.io import load_context
+    from dmap.pipeline import Pipeline
+    from dmap.registry import build_registry
 
     registry = build_registry(autoload=False)
     cfg = compose("reconstruct", ["experiment=isp_only"], registry)
     assert cfg.garment_prior.name == "isp_skinning"
     assert cfg.body_refiner.name == "none" and cfg.garment_refiner.name == "none"
-    configs = {s: component_config(cfg[s], registry, s) for s in STAGES}
-    pipeline = Pipeline.from_configs(configs, PipelineSettings(**OmegaConf.to_container(cfg.pipeline)), registry)
-    inp = load_input(FIXTURE / "skirt" / "000000.npz")
-    result = pipeline.run(inp)
+    pipeline = Pipeline.from_config(cfg, registry)
+    run = load_context(FIXTURE / "skirt" / "000000.npz")
+    result = pipeline.run(run)
     assert result.prior.posed.uv_map is None
     assert result.prior.rest.latent.shape[0] > 1  # rest_from=isp: G_rest from z*, its own topology
-    metrics = score(result.garment.mesh, inp.ground_truth)
+    metrics = score(result.garment.mesh, run.ground_truth)
     assert np.isfinite(list(metrics.values())).all()
     assert metrics["chamfer_cm"] < 2.5 and metrics["iou"] > 0.7  # ISP rest garment: 1.6 cm, 0.82 here
 

@@ -104,19 +104,15 @@ def test_training_resumes_and_lowers_the_loss(view_cache, tmp_path):
 
 
 def _sample_stages():
-    from dmap.io import load_input
+    from dmap.io import load_context
     from dmap.registry import build_registry
 
     reg = build_registry(autoload=False)
-    inp = load_input(FIXTURE / "skirt" / "000000.npz")
-    stages = {}
-    for s in ("segmenter", "normal_estimator", "body_estimator"):
-        impl = reg.create(s, reg.get(s, "oracle").config_class())
-        if hasattr(impl, "begin"):
-            impl.begin(inp)
-        stages[s] = impl
-    seg = stages["segmenter"].segment(inp)
-    return inp, stages["normal_estimator"].estimate(inp, seg), stages["body_estimator"].estimate(inp, seg)
+    ctx = load_context(FIXTURE / "skirt" / "000000.npz")
+    stages = {s: reg.create(s, "oracle") for s in ("segmenter", "normal_estimator", "body_estimator")}
+    inp = ctx.input
+    seg = stages["segmenter"].segment(inp, ctx)
+    return inp, stages["normal_estimator"].estimate(inp, seg, ctx), stages["body_estimator"].estimate(inp, seg, ctx)
 
 
 def test_torch_predictors_fill_the_stage_types_and_keep_the_body_order():
@@ -140,6 +136,23 @@ def test_torch_predictors_fill_the_stage_types_and_keep_the_body_order():
             bd = np.asarray(getattr(body, f"depth_{view}"))
             has_body = (np.asarray(getattr(body, f"part_seg_{view}")) > 0) & mask
             assert (getattr(out, f"depth_{view}")[has_body] <= bd[has_body] + 1e-5).all()
+
+
+def test_the_image_model_stages_build_from_checkpoints_and_meet_their_protocols(tmp_path):
+    from dmap.diffusion.unet import save_denoiser
+    from dmap.registry import build_registry
+    from dmap.types import RunContext
+    from dmap_plugins.image_models import BackNormalTorchConfig, MappingTorchConfig
+
+    save_denoiser(_tiny_unet("back_normals"), tmp_path / "back_normals")
+    save_denoiser(_tiny_unet("mapping"), tmp_path / "mapping")
+    reg = build_registry(autoload=False)  # create() checks each against its stage's protocol
+    back = reg.create("back_normal_model", BackNormalTorchConfig(weights=str(tmp_path / "back_normals")))
+    mapping = reg.create("mapping_model", MappingTorchConfig(weights=str(tmp_path / "mapping")))
+    inp, normals, body = _sample_stages()
+    ctx = RunContext(inp)
+    out = mapping.predict(back.predict(normals, body, "skirt", ctx), body, "skirt", ctx)
+    assert out.coords_front.shape == (3, 128, 128) and out.mask_back.dtype == bool
 
 
 def test_wrong_inputs_give_one_line_errors():

@@ -9,9 +9,10 @@ import pytest
 
 from dmap.errors import InputError
 from dmap.evaluate import score
-from dmap.io import load_input
-from dmap.pipeline import Pipeline, PipelineSettings
-from dmap.registry import STAGES, build_registry
+from dmap.io import load_context
+from dmap.pipeline import PipelineSettings
+from dmap.registry import build_registry
+from dmap.testing import oracle_pipeline
 from dmap_plugins.baselines import nearest_fill
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "synth"
@@ -36,12 +37,9 @@ def test_nearest_fill_keeps_observed_and_fills_mask():
 
 @pytest.mark.parametrize("use_back_view", [True, False])
 def test_nearest_fill_in_the_pipeline(use_back_view):
-    registry = build_registry(autoload=False)
-    names = {s: "oracle" for s in STAGES} | {"body_refiner": "none", "garment_refiner": "none",
-                                             "garment_prior": "nearest_fill"}
-    configs = {s: registry.get(s, n).config_class(name=n) for s, n in names.items()}
-    pipeline = Pipeline.from_configs(configs, PipelineSettings(use_back_view=use_back_view), registry)
-    inp = load_input(FIXTURE / "skirt" / "000000.npz")
-    metrics = score(pipeline.run(inp).garment.mesh, inp.ground_truth)
+    pipeline = oracle_pipeline(PipelineSettings(use_back_view=use_back_view), build_registry(autoload=False),
+                               garment_prior="nearest_fill")
+    run = load_context(FIXTURE / "skirt" / "000000.npz")
+    metrics = score(pipeline.run(run).garment.mesh, run.ground_truth)
     assert np.isfinite(list(metrics.values())).all()
     assert metrics["chamfer_cm"] < (1.5 if use_back_view else 6.0)

@@ -62,13 +62,23 @@ def prior(bundle):
 
 
 def _pipeline(registry, garment_prior_config):
-    from dmap.pipeline import Pipeline, PipelineSettings
-    from dmap.registry import STAGES
+    from dmap.pipeline import PipelineSettings
+    from dmap.testing import oracle_pipeline
 
-    configs = {s: registry.get(s, "none" if s.endswith("refiner") else "oracle").config_class(
-        name="none" if s.endswith("refiner") else "oracle") for s in STAGES}
-    configs["garment_prior"] = garment_prior_config
-    return Pipeline.from_configs(configs, PipelineSettings(uv_resolution=R), registry=registry)
+    return oracle_pipeline(PipelineSettings(uv_resolution=R), registry, garment_prior=garment_prior_config)
+
+
+def _fit(prior, partial, category, body=None, camera=None, silhouettes=None):
+    """The DISP fit of a ``disp`` stage on a hand-made partial map (``dmap.disp.fit.fit``)."""
+    from dmap.disp.fit import fit
+
+    return fit(prior.weights, prior.settings, partial, category, body, camera, silhouettes).result
+
+
+def _context(path):
+    from dmap.io import load_context
+
+    return load_context(path)
 
 
 def _one_line(exc) -> str:
@@ -88,11 +98,8 @@ def test_registered_and_satisfies_protocol(registry, prior):
 
 @pytest.mark.parametrize("category", ["skirt", "shirt"])
 def test_end_to_end_through_the_pipeline(registry, bundle, category):
-    from dmap.io import load_input
-
-    inp = load_input(FIXTURE / category / "000000.npz")
     pipeline = _pipeline(registry, _fast_config(bundle))
-    result = pipeline.run(inp)
+    result = pipeline.run(_context(FIXTURE / category / "000000.npz"))
     prior = result.prior
     rest, posed = prior.rest, prior.posed
     assert rest.latent.shape == (8,) and np.isfinite(rest.latent).all()
@@ -105,9 +112,9 @@ def test_end_to_end_through_the_pipeline(registry, bundle, category):
     np.testing.assert_array_equal(posed.mesh.faces, rest.mesh.faces)
     assert posed.uv_map.shape == (2, 3, R, R) and posed.uv_mask.shape == (2, R, R)
     np.testing.assert_array_equal(posed.uv_mask, rest.panel_mask)  # output_mask="panel"
-    stage = pipeline.stages["garment_prior"]
-    assert set(stage.timings) == {"latent_fit", "rest_mesh", "uv_completion", "posed_mesh"}
-    assert len(stage.last_guidance.history) == 3
+    assert set(prior.diagnostics["timings"]) == {"latent_fit", "rest_mesh", "uv_completion", "posed_mesh"}
+    assert len(prior.diagnostics["guidance"].history) == 3
+    assert result.rest is prior.rest  # no refinement: the final rest garment is the prior's
 
 
 @pytest.fixture(scope="module")
@@ -120,13 +127,10 @@ def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
     """A body-frame prior completes U~ in the body's frame and hands U^ back in the world's: with
     keep_observed the observed cells of U^ are U~ itself (a missing inverse transform would leave
     them rotated by the sample's view angle, 0.71 rad here)."""
-    from dmap.io import load_input
-
-    inp = load_input(FIXTURE / "shirt" / "000000.npz")
     pipeline = _pipeline(registry, _fast_config(body_frame_bundle, keep_observed=True))
     stage = pipeline.stages["garment_prior"]
     assert stage.weights.frame == "body"
-    result = pipeline.run(inp)
+    result = pipeline.run(_context(FIXTURE / "shirt" / "000000.npz"))
     partial, posed = result.observations.partial_uv, result.prior.posed
     seen = np.asarray(partial.mask) & posed.uv_mask
     assert seen.sum() > 50
@@ -134,7 +138,7 @@ def test_body_frame_prior_returns_the_world_frame(registry, body_frame_bundle):
     want = np.moveaxis(np.asarray(partial.positions), 1, -1)[seen]
     np.testing.assert_allclose(got, want, atol=1e-4)
     with pytest.raises(InputError, match="body estimate") as exc:
-        stage.fit(partial, "shirt", None)
+        _fit(stage, partial, "shirt")
     _one_line(exc)
 
 
@@ -150,12 +154,11 @@ def test_skinned_rest_start_stays_near_the_skinned_rest_garment(registry, bundle
     """start=skinned_rest: SDEdit from G_rest skinned to the body and moved onto U~. With a tiny
     strength the result stays at that guess (in the world frame also for a body-frame prior, and
     for a residual prior, whose zero residual is that guess); from noise it does not."""
-    from dmap.geometry.uvmap import blend_observations
-    from dmap.io import load_input
     from dmap.disp.fit import skinned_rest_map
+    from dmap.geometry.uvmap import blend_observations
 
     weights = {"world": bundle, "body": body_frame_bundle, "residual": residual_bundle}[which]
-    inp = load_input(FIXTURE / "skirt" / "000000.npz")
+    inp = _context(FIXTURE / "skirt" / "000000.npz")
     errors = {}
     for start in ("skinned_rest", "noise"):
         pipeline = _pipeline(registry, _fast_config(weights, start=dict(kind=start, strength=0.02),
@@ -168,7 +171,7 @@ def test_skinned_rest_start_stays_near_the_skinned_rest_garment(registry, bundle
         inside = posed.uv_mask
         errors[start] = float(np.median(np.linalg.norm(posed.uv_map - guess, axis=1)[inside]))
         if start == "skinned_rest":
-            assert "skinned_rest" in pipeline.stages["garment_prior"].timings
+            assert "skinned_rest" in result.prior.diagnostics["timings"]
     # measured 3.4 vs 38 cm (world). The tiny residual prior is fitted on 4 fixture residuals of
     # 1.5-4 cm, far below those against the 60-step ISP's G_rest, which the sampler's clipping of
     # x0_hat to the normaliser's range cuts (5.3 vs 8.0 cm): only the order is asserted there.
@@ -181,20 +184,18 @@ def test_residual_prior_returns_positions_and_checks_its_metadata(registry, resi
     are U~ itself (a missing or mis-framed base would leave them off by the skinned garment)."""
     import json
 
-    from dmap.io import load_input
     from dmap.disp.bundle import load_disp_weights
 
     assert load_disp_weights(str(residual_bundle)).target == "residual"
-    inp = load_input(FIXTURE / "trousers" / "000000.npz")
     pipeline = _pipeline(registry, _fast_config(residual_bundle, keep_observed=True))
-    result = pipeline.run(inp)
+    result = pipeline.run(_context(FIXTURE / "trousers" / "000000.npz"))
     partial, posed = result.observations.partial_uv, result.prior.posed
     seen = np.asarray(partial.mask) & posed.uv_mask
     assert seen.sum() > 50 and np.isfinite(posed.mesh.vertices).all()
     got = np.moveaxis(posed.uv_map, 1, -1)[seen]
     want = np.moveaxis(np.asarray(partial.positions), 1, -1)[seen]
     np.testing.assert_allclose(got, want, atol=1e-4)
-    assert "skinned_rest" in pipeline.stages["garment_prior"].timings
+    assert "skinned_rest" in result.prior.diagnostics["timings"]
     # a residual prior whose metadata lacks the skinning settings: refused in one line
     from dmap.disp.bundle import MANIFEST, write_bundle
 
@@ -325,7 +326,7 @@ def test_wrong_resolution_one_line(registry, bundle, prior):
     mask[:, 4:12, 4:12] = True
     pos[:, :, 4:12, 4:12] = 0.5
     with pytest.raises(InputError) as e:
-        prior.fit(PartialUVMap(pos, mask), "skirt", None)
+        _fit(prior, PartialUVMap(pos, mask), "skirt")
     msg = _one_line(e)
     assert "R=16" in msg and f"R={R}" in msg
     # the prior declares the resolution of its bundle; the pipeline adopts it and refuses another
@@ -347,7 +348,7 @@ def test_bad_setting_and_unknown_category(bundle, prior, monkeypatch):
     monkeypatch.setattr(prior.weights, "categories", ("skirt",))
     uv_map, mask = _samples()[2].uv_map(R)
     with pytest.raises(InputError, match="do not cover category 'shirt'") as e:
-        prior.fit(PartialUVMap(uv_map, mask), "shirt", None)
+        _fit(prior, PartialUVMap(uv_map, mask), "shirt")
     _one_line(e)
 
 
@@ -364,7 +365,7 @@ def test_nan_from_the_sampler_is_a_numerical_error(prior, monkeypatch):
     monkeypatch.setattr(completion, "complete_uv_map", diverged)
     uv_map, mask = _samples()[0].uv_map(R)
     with pytest.raises(NumericalError, match="NaN") as e:
-        prior.fit(PartialUVMap(uv_map, mask), "skirt", None)
+        _fit(prior, PartialUVMap(uv_map, mask), "skirt")
     _one_line(e)
 
 
@@ -400,31 +401,36 @@ def test_silhouette_guidance_keeps_the_garment_inside_the_masks(registry, bundle
     the observed garment masks, through the prior's frame and residual base back to the world."""
     import torch
 
+    from dataclasses import replace
+
     from dmap.geometry.silhouette import SilhouetteDistance
-    from dmap.io import load_input
-    from dmap.types import PartialUVMap
+    from dmap.types import RunContext
 
     weights = {"world": bundle, "residual": residual_bundle}[which]
-    inp = load_input(FIXTURE / "trousers" / "000000.npz")
+    inp = _context(FIXTURE / "trousers" / "000000.npz")
     outside = {}
     for w in (0.0, 2.0):
         pipeline = _pipeline(registry, _fast_config(weights, sampler=dict(num_steps=10),
                                                     guidance=dict(silhouette_weight=w)))
         result = pipeline.run(inp)
-        partial = result.observations.partial_uv
-        assert set(partial.silhouettes) == {"front", "back"} and partial.camera is not None
-        sil = SilhouetteDistance(partial.camera, partial.silhouettes)
+        obs = result.observations
+        assert set(obs.silhouettes) == {"front", "back"} and obs.camera is not None
+        sil = SilhouetteDistance(obs.camera, obs.silhouettes)
         verts = torch.as_tensor(np.asarray(result.prior.posed.mesh.vertices, np.float64))
         outside[w] = float(sil(verts).mean())
-        guidance = pipeline.stages["garment_prior"].last_guidance
+        guidance = result.prior.diagnostics["guidance"]
         assert len(guidance.silhouette_history) == (10 if w else 0)
     # measured (mean vertex distance outside the masks): world 1.22 -> 0.25 cm, residual
     # 0.027 -> 0.004 cm
     assert outside[2.0] < 0.6 * outside[0.0], outside
-    # without the masks (a partial map built by hand) the setting is refused in one line
+    # without garment masks the setting is refused in one line
     prior = pipeline.stages["garment_prior"]
+    empty = np.zeros_like(obs.mapping.mask_front)
     with pytest.raises(InputError, match="silhouette_weight") as e:
-        prior.fit(PartialUVMap(partial.positions, partial.mask), "trousers", result.observations.body)
+        prior.fit(replace(obs, mapping=replace(obs.mapping, mask_front=empty, mask_back=empty)), RunContext(inp.input))
+    _one_line(e)
+    with pytest.raises(InputError, match="silhouette_weight") as e:
+        _fit(prior, obs.partial_uv, "trousers", obs.body)  # nor without the camera and masks
     _one_line(e)
 
 
@@ -433,31 +439,33 @@ def _short_trousers(registry, bundle):
     below it dropped from M~: the latent fit grows legs that the cut masks call free space.
 
     Returns:
-        ``(observations, partial, keep, silhouettes)``: the full observations, the cut
-        ``PartialUVMap``, its mask and the cut garment masks.
+        ``(observations, context, keep, silhouettes)``: the cut observations (their U~ and M~ and
+        garment masks cut), the run context, the cut M~ and the cut garment masks.
     """
+    from dataclasses import replace
+
     import torch
 
-    from dmap.io import load_input
     from dmap.types import PartialUVMap
 
-    inp = load_input(FIXTURE / "trousers" / "000000.npz")
-    obs = _pipeline(registry, _fast_config(bundle)).run(inp).observations
+    run = _context(FIXTURE / "trousers" / "000000.npz")
+    obs = _pipeline(registry, _fast_config(bundle)).run(run).observations
     full = obs.partial_uv
     mask = np.asarray(full.mask, bool)
     pos = np.asarray(full.positions, np.float32).copy()
     cells = torch.as_tensor(pos.transpose(0, 2, 3, 1)[mask])
-    rows = full.camera.project(cells, "front")[0][:, 1].numpy()
+    rows = obs.camera.project(cells, "front")[0][:, 1].numpy()
     cut = int(np.median(rows))
     keep = mask.copy()
     keep[mask] = rows < cut - 1
     pos[~keep[:, None].repeat(3, 1)] = -1.0
     sils = {}
-    for view, m in full.silhouettes.items():
+    for view, m in obs.silhouettes.items():
         m = np.asarray(m, bool).copy()
         m[cut:] = False
         sils[view] = m
-    return obs, PartialUVMap(pos, keep, full.camera, sils), keep, sils
+    mapping = replace(obs.mapping, mask_front=sils["front"], mask_back=sils["back"])
+    return replace(obs, partial_uv=PartialUVMap(pos, keep), mapping=mapping), run, keep, sils
 
 
 def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
@@ -469,24 +477,24 @@ def test_silhouette_carving_cuts_fabric_in_free_space(registry, bundle):
 
     from dmap.geometry.silhouette import SilhouetteDistance
 
-    obs, partial, keep, sils = _short_trousers(registry, bundle)
-    sil = SilhouetteDistance(partial.camera, sils)
+    obs, run, keep, sils = _short_trousers(registry, bundle)
+    sil = SilhouetteDistance(obs.camera, sils)
 
     free, panel, carved = {}, {}, {}
     runs = {"off": dict(distance=0.0), "unguarded": dict(distance=0.005, trade=1e9),
             "guarded": dict(distance=0.005, trade=0.0)}
     for name, settings in runs.items():
         prior = _make(_fast_config(bundle, carving=dict(rounds=3, **settings)))
-        result = prior.fit(partial, "trousers", obs.body)
+        result = prior.fit(obs, run)
         rest, posed = result.rest, result.posed
         v = np.asarray(posed.mesh.vertices)
         centroids = torch.as_tensor(v[np.asarray(posed.mesh.mesh_faces)].mean(1), dtype=torch.float32)
         free[name] = float((sil(centroids, reduce="min") > 0.005).float().mean())
-        panel[name], carved[name] = rest.panel_mask, prior.last_carved
+        panel[name], carved[name] = rest.panel_mask, result.diagnostics["carved"]
         np.testing.assert_array_equal(posed.uv_mask, rest.panel_mask)
         np.testing.assert_array_equal(posed.mesh.faces, rest.mesh.faces)
         assert (np.asarray(posed.uv_map).transpose(0, 2, 3, 1)[~posed.uv_mask] == -1.0).all()
-        assert ("carve" in prior.timings) == (name != "off")
+        assert ("carve" in result.diagnostics["timings"]) == (name != "off")
         assert (carved[name] is None) == (name == "off")
     c = carved["unguarded"]
     assert c.any() and not (c & keep).any()  # observed cells are never carved
@@ -508,18 +516,18 @@ def test_silhouette_cut_follows_the_masks(registry, bundle):
 
     from dmap.geometry.silhouette import SilhouetteDistance
 
-    obs, partial, keep, sils = _short_trousers(registry, bundle)
-    sil = SilhouetteDistance(partial.camera, sils)
+    obs, run, keep, sils = _short_trousers(registry, bundle)
+    sil = SilhouetteDistance(obs.camera, sils)
     free, results = {}, {}
     for name, level in (("off", 0.0), ("cut", 0.003)):
         prior = _make(_fast_config(bundle, keep_observed=True, carving=dict(cut=level)))
-        result = results[name] = prior.fit(partial, "trousers", obs.body)
+        result = results[name] = prior.fit(obs, run)
         v = torch.as_tensor(np.asarray(result.posed.mesh.vertices), dtype=torch.float32)
         free[name] = float((sil(v, reduce="min") > 0.006).float().mean())
-        assert ("cut" in prior.timings) == (name == "cut")
-        assert (prior.last_cut is None) == (name == "off")
+        assert ("cut" in result.diagnostics["timings"]) == (name == "cut")
+        assert (result.diagnostics["cut"] is None) == (name == "off")
     rest, posed = results["cut"].rest, results["cut"].posed
-    removed = prior.last_cut
+    removed = results["cut"].diagnostics["cut"]
     assert removed.any() and not (removed & keep).any() and not (rest.panel_mask & removed).any()
     assert (rest.panel_mask & keep).sum() == (results["off"].rest.panel_mask & keep).sum()
     np.testing.assert_array_equal(rest.latent, results["off"].rest.latent)
@@ -541,25 +549,23 @@ def test_free_space_occlusion_ignores_views_where_the_body_hides_the_point(regis
     maximum over the views instead of the minimum."""
     import torch
 
-    from dmap.io import load_input
-    from dmap.types import PartialUVMap
     from dmap.disp.fit import outside as _outside
     from dmap.disp.fit import silhouette_distance as _silhouette_distance
 
-    obs = _pipeline(registry, _fast_config(bundle)).run(load_input(FIXTURE / "trousers" / "000000.npz")).observations
-    full, body = obs.partial_uv, obs.body
-    front = PartialUVMap(full.positions, full.mask, full.camera, {"front": full.silhouettes["front"]})
-    plain, occluded = _silhouette_distance(front), _silhouette_distance(front, body)
+    obs = _pipeline(registry, _fast_config(bundle)).run(_context(FIXTURE / "trousers" / "000000.npz")).observations
+    body, camera = obs.body, obs.camera
+    front = {"front": obs.silhouettes["front"]}
+    plain, occluded = _silhouette_distance(camera, front), _silhouette_distance(camera, front, body)
     assert set(occluded.occluder_depth) == {"front"} and not plain.occluder_depth
     # body vertices on the far side of the body, over body pixels that the garment does not cover
     v = torch.as_tensor(np.asarray(body.vertices), dtype=torch.float32)
-    pix, depth = full.camera.project(v, "front")
+    pix, depth = camera.project(v, "front")
     h, w = np.asarray(body.depth_front).shape
     col, row = pix[:, 0].floor().long(), pix[:, 1].floor().long()
     in_image = (col >= 0) & (col < w) & (row >= 0) & (row < h)  # the camera frames the garment
     col, row = col.clamp(0, w - 1), row.clamp(0, h - 1)
     body_depth = torch.as_tensor(np.asarray(body.depth_front, np.float32))[row, col]
-    garment = torch.as_tensor(np.asarray(full.silhouettes["front"], bool))[row, col]
+    garment = torch.as_tensor(np.asarray(obs.silhouettes["front"], bool))[row, col]
     hidden = in_image & (body_depth > 0) & (depth > body_depth + 0.03) & ~garment
     assert int(hidden.sum()) > 20  # 47 here
     far = plain(v[hidden])
@@ -567,11 +573,11 @@ def test_free_space_occlusion_ignores_views_where_the_body_hides_the_point(regis
     assert float(occluded(v[hidden]).abs().max()) == 0.0  # with it: the view says nothing
     # a point in front of the body where the garment is not is free space either way
     near = v[hidden].clone()
-    near[:, 2] = full.camera.z_front - 0.01  # 1 cm from the (orthographic) front camera
+    near[:, 2] = camera.z_front - 0.01  # 1 cm from the (orthographic) front camera
     np.testing.assert_allclose(occluded(near).numpy(), plain(near).numpy(), atol=1e-6)
     # carving and the cut: min over the views without occluders, max with them
-    both = _silhouette_distance(full, body)
+    both = _silhouette_distance(camera, obs.silhouettes, body)
     pts = v[hidden]
     np.testing.assert_allclose(_outside(both, pts).numpy(), both(pts, reduce="max").numpy())
-    plain_both = _silhouette_distance(full)
+    plain_both = _silhouette_distance(camera, obs.silhouettes)
     np.testing.assert_allclose(_outside(plain_both, pts).numpy(), plain_both(pts, reduce="min").numpy())

@@ -31,7 +31,8 @@ class ColorKeySegmenter:
     def __init__(self, config: ColorKeyConfig) -> None:
         self.config = config
 
-    def segment(self, inp):
+    def segment(self, inp, ctx):
+        """The garment mask of ``inp.image`` (``ctx``, the run context, is not needed here)."""
         from scipy import ndimage
 
         from dmap.types import Segmentation
