@@ -142,6 +142,20 @@ def test_sweep_writes_one_result_per_job(tmp_path, cli_env):
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 
 
+def test_a_run_composes_its_config_once(tmp_path, cli_env):
+    """The pre-flight check and the job share one composition (hydra.main alone composes twice)."""
+    code = ("import sys; import hydra._internal.config_loader_impl as loader; calls = []; "
+            "load = loader.ConfigLoaderImpl.load_configuration; "
+            "loader.ConfigLoaderImpl.load_configuration = lambda self, *a, **k: calls.append(1) or load(self, *a, **k); "
+            "from dmap.cli.reconstruct import main; main(sys.argv[1:]); print('compositions', len(calls))")
+    out = run([sys.executable, "-c", code, "garment_prior=oracle", f"input={FIXTURE / 'skirt' / '000000.npz'}",
+               f"output_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path / 'run'}"], cli_env, cwd=tmp_path,
+              timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "compositions 1" in out.stdout, out.stdout
+    assert (tmp_path / "out" / "summary.json").is_file() and (tmp_path / "run" / "reconstruct.log").is_file()
+
+
 def test_evaluate_takes_hydra_overrides(tmp_path, cli_env):
     out_dir = tmp_path / "results"
     out = run([script("dmap-evaluate"), f"data={FIXTURE}", "split=all", "categories=[skirt]", "garment_prior=oracle",

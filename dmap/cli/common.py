@@ -28,45 +28,93 @@ def run_guarded(fn: Callable[[], Any]) -> Any:
         fail("interrupted", 130)
 
 
+HYDRA_VERSION_BASE = "1.3"
+"""Hydra's ``version_base`` of every dmap job."""
+
+
 def run_hydra_job(config_name: str, argv: Sequence[str], job: Callable[[Any], Any],
                   check: Callable[[Any], None] | None = None) -> None:
     """Run ``job(cfg)`` as a Hydra job on the config ``config_name`` of ``dmap_conf``.
 
-    Before Hydra starts (and creates its run directory), the same overrides are composed once with
-    the compose API and given to ``check``, so that a configuration error (unknown component, wrong
-    type, a missing value, a bad setting) stops the command with one line and writes nothing.
-    Multirun (``-m``) and Hydra's own flags (``--cfg``, ``--help``) go to Hydra directly. After a
-    failed job, Hydra's run directory is removed if it holds nothing but its log.
+    A single run composes the config once (Hydra's own ``hydra.main`` composes it twice, and a
+    pre-flight check would make it three times): the composed config goes to ``check`` and, if it
+    passes, to the job, which runs as Hydra runs one (its run directory, job log and
+    ``HydraConfig``). A configuration error (unknown component, wrong type, a missing value, a
+    bad setting) stops the command with one line before the run directory exists. Multirun
+    (``-m``) and Hydra's own flags (``--cfg``, ``--help``) go to ``hydra.main``, which composes
+    each job itself. After a failed job, Hydra's run directory is removed if it holds nothing but
+    its log.
 
     Args:
         config_name: primary config (``reconstruct``, ``evaluate``).
         argv: the command line without the program name.
-        job: called with the composed config of each job, inside :func:`run_guarded`.
+        job: called with the composed config of each job (without its ``hydra`` node), inside
+            :func:`run_guarded`.
         check: raises a :class:`~dmap.errors.DmapError` for a config the job cannot run
             (e.g. :func:`dmap.cli.config.require_values`).
     """
     argv = list(argv)
-    from dmap.cli.config import CONFIG_MODULE, compose, store_configs
 
-    if not any(a in ("-m", "--multirun") or a.startswith("--") for a in argv):
-        cfg = run_guarded(lambda: compose(config_name, argv))
-        if check is not None:
-            run_guarded(lambda: check(cfg))
-
-    import hydra
-
-    run_guarded(store_configs)
-
-    @hydra.main(version_base="1.3", config_path=f"pkg://{CONFIG_MODULE}", config_name=config_name)
-    def _task(cfg: Any) -> None:
+    def task(cfg: Any) -> Any:
         try:
-            run_guarded(lambda: job(cfg))
+            return run_guarded(lambda: job(cfg))
         except BaseException:
             _remove_empty_run_dir()
             raise
 
+    if not any(a in ("-m", "--multirun") or a.startswith("--") for a in argv):
+        run_guarded(lambda: _run_once(config_name, argv, task, check))
+        return
+
+    import hydra
+
+    from dmap.cli.config import CONFIG_MODULE, store_configs
+
+    run_guarded(store_configs)
     sys.argv = [sys.argv[0], *argv]
-    _task()
+    hydra.main(version_base=HYDRA_VERSION_BASE, config_path=f"pkg://{CONFIG_MODULE}", config_name=config_name)(task)()
+
+
+def _run_once(config_name: str, overrides: Sequence[str], task: Callable[[Any], Any],
+              check: Callable[[Any], None] | None) -> Any:
+    """Compose ``config_name`` with ``overrides`` once, ``check`` it, and run ``task`` on it the way
+    ``hydra.main`` runs a single job (``hydra.core.utils.run_job`` with the run directory
+    ``hydra.run.dir``, job logging and callbacks).
+
+    Raises:
+        ConfigError: the config does not compose (one line).
+    """
+    from hydra import version
+    from hydra._internal.callbacks import Callbacks
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.utils import configure_log, run_job
+    from hydra.types import HydraContext, RunMode
+
+    from dmap.cli.config import CONFIG_MODULE, check_overrides, one_line_config_error, store_configs
+    from dmap.errors import ConfigError
+
+    check_overrides(overrides, store_configs())
+    version.setbase(HYDRA_VERSION_BASE)
+    GlobalHydra.instance().clear()
+    app = Hydra.create_main_hydra2(task_name=config_name,
+                                   config_search_path=create_config_search_path(f"pkg://{CONFIG_MODULE}"))
+    try:
+        cfg = app.compose_config(config_name, list(overrides), run_mode=RunMode.RUN)
+    except Exception as exc:  # hydra/omegaconf errors are multi-line; keep the first useful line
+        raise ConfigError(one_line_config_error(exc)) from None
+    if check is not None:
+        check(cfg)
+    configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
+    if cfg.hydra.mode is None:
+        cfg.hydra.mode = RunMode.RUN
+    callbacks = Callbacks(cfg)
+    callbacks.on_run_start(config=cfg, config_name=config_name)
+    ret = run_job(hydra_context=HydraContext(config_loader=app.config_loader, callbacks=callbacks),
+                  task_function=task, config=cfg, job_dir_key="hydra.run.dir", job_subdir_key=None)
+    callbacks.on_run_end(config=cfg, config_name=config_name, job_return=ret)
+    return ret.return_value  # raises the job's exception
 
 
 def _remove_empty_run_dir() -> None:

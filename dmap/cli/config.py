@@ -57,7 +57,8 @@ def check_overrides(overrides: Sequence[str], registry: ComponentRegistry) -> No
 
 
 def compose(config_name: str, overrides: Sequence[str] = (), registry: ComponentRegistry | None = None) -> Any:
-    """Compose a config with Hydra's compose API (used by tests and by pre-flight checks).
+    """Compose a config with Hydra's compose API (tests and scripts; the console scripts compose theirs
+    once in ``dmap.cli.common.run_hydra_job``).
 
     Raises:
         ConfigError: with a one-line message for any composition or validation failure.
