@@ -123,6 +123,22 @@ def test_third_party_plugin_listed_and_selectable(example_plugin_site, cli_env, 
     assert off.returncode == 2 and "unknown segmenter 'color_key'" in off.stderr
 
 
+def test_plugin_authors_try_their_stage_on_the_shipped_example(example_plugin_site, cli_env, repo):
+    """The snippet of docs/plugins.md section 6 runs as written, with the installed example plugin."""
+    import ast
+    import re
+
+    text = (repo / "docs" / "plugins.md").read_text()
+    snippet = re.search(r"## 6\. Try it.*?```python\n(.*?)```", text, flags=re.S).group(1)
+    env = dict(cli_env)
+    env.pop("DMAP_DISABLE_PLUGIN_AUTOLOAD")
+    env["PYTHONPATH"] = str(example_plugin_site)
+    out = run([sys.executable, "-c", snippet], env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    metrics = ast.literal_eval(out.stdout.strip().splitlines()[-1])  # the printed dict
+    assert set(metrics) == {"chamfer_cm", "chamfer_points_cm", "iou", "normal_consistency"}
+
+
 def test_sweep_writes_one_result_per_job(tmp_path, cli_env):
     # two cheap configurations that differ: the oracle prior, U~ read by each cell rule
     import numpy as np
