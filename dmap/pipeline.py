@@ -140,7 +140,7 @@ class Pipeline:
         seg = timed("segmenter", lambda: st["segmenter"].segment(inp, ctx))
         framing = timed("framer", lambda: st["framer"].frame(inp, seg, ctx))
         framed, seg = framing.input, framing.segmentation
-        category = inp.category or seg.category
+        category = framed.category or seg.category  # Observations.category
         normals = timed("normal_estimator", lambda: st["normal_estimator"].estimate(framed, seg, ctx))
         body = timed("body_estimator", lambda: st["body_estimator"].estimate(framed, seg, ctx))
         normals = timed("back_normal_model", lambda: st["back_normal_model"].predict(normals, body, category, ctx))
