@@ -5,6 +5,10 @@ Usage::
     dmap-train task=isp data.root=data/synth out_dir=runs/isp isp.steps=2000   # ISP (paper Sec. 3.1)
     dmap-train task=prior data.root=data/synth out_dir=runs/prior              # UV prior (Sec. 3.2)
     dmap-train task=bundle bundle.isp_run=runs/isp bundle.prior_run=runs/prior bundle.name=disp-v3
+    dmap-train task=back_normals data.root=data/synth back_normals.steps=6000   # N_B (Sec. 4.1)
+    dmap-train task=mapping data.root=data/synth mapping.variant=diffusion      # C, D^g (Sec. 4.2)
+    dmap-train task=image_bundle image_bundle.back_normals_run=runs/back_normals \
+        image_bundle.mapping_run=runs/mapping image_bundle.name=mapping-v1
 
 Rerunning the same command continues from the run folder's checkpoint (with the samples recorded
 in its ``run.json``); ``resume=false`` starts afresh. ``prior.device=auto`` trains the prior on CUDA
@@ -44,10 +48,11 @@ def settings_from_cfg(cfg: Any) -> Any:
         if OmegaConf.is_missing(cfg, "task"):
             raise ConfigError("missing required value task: set it on the command line, e.g. "
                               f"task=isp (one of {', '.join(t.value for t in Task)})")
-        if cfg.task != Task.bundle and OmegaConf.is_missing(cfg.data, "root"):
+        bundles = (Task.bundle, Task.image_bundle)
+        if cfg.task not in bundles and OmegaConf.is_missing(cfg.data, "root"):
             raise ConfigError("missing required value data.root: set it on the command line, e.g. "
                               "data.root=data/synth")
-        if cfg.task == Task.bundle and OmegaConf.is_missing(cfg.data, "root"):
+        if cfg.task in bundles and OmegaConf.is_missing(cfg.data, "root"):
             cfg = cfg.copy()
             cfg.data.root = ""  # not used by task=bundle
         return OmegaConf.to_object(cfg)
@@ -88,7 +93,7 @@ def _preflight(argv: Sequence[str]) -> None:
     validate(s)
     if s.task == Task.prior:
         check_device(s.prior.device)
-    if s.task != Task.bundle:
+    if s.task in (Task.isp, Task.prior):  # the image tasks write their own run record
         out = runs.default_out_dir(s)
         fresh = not (out / runs.RUN_FILE).is_file() or not s.resume
         if fresh and s.data.sample_list is not None:

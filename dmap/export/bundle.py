@@ -48,7 +48,7 @@ def export_image_bundle(bundle: str, out_dir: str | Path | None = None, toleranc
     from dmap.diffusion.unet import load_denoiser
     from dmap.export.image import export_image_network, parity
     from dmap.mapping.checkpoint import resolve_weights
-    from dmap.weights import sha256_of
+    from dmap.disp.bundle import sha256_of
 
     root = resolve_weights(bundle)
     out = Path(out_dir) if out_dir else root

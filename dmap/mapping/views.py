@@ -37,7 +37,7 @@ CACHE_FORMAT = 1
 INDEX_FILE = "views.json"
 
 
-@dataclass(frozen=True)
+@dataclass
 class ViewCacheSettings:
     """What a view cache holds (all of it goes into the cache key).
 

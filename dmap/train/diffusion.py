@@ -219,6 +219,7 @@ def train_diffusion(
     out_dir: str | Path = "outputs/diffusion",
     resume: bool = True,
     metadata: dict[str, Any] | None = None,
+    init_weights: str | Path | None = None,
 ) -> TrainResult:
     """Train (or resume training) a denoising network.
 
@@ -230,6 +231,8 @@ def train_diffusion(
         resume: Continue from ``out_dir/checkpoint`` if it exists (the saved ``UNetConfig`` must
             equal ``unet_config``); otherwise start afresh (an old log is overwritten).
         metadata: JSON-serialisable extras stored with the checkpoint (e.g. ``UVNormaliser.to_dict()``).
+        init_weights: a ``.safetensors`` file of the same network whose weights (and EMA) start a
+            fresh run (ignored when resuming from a checkpoint); the optimiser starts afresh.
 
     Returns:
         A :class:`TrainResult`.
@@ -272,8 +275,13 @@ def train_diffusion(
                                              weights_only=True))
         step = int(json.loads((ckpt / STATE_FILE).read_text())["step"])
         truncate_log(log_path, step)
-    elif log_path.exists():
-        log_path.unlink()
+    else:
+        if log_path.exists():
+            log_path.unlink()
+        if init_weights is not None:
+            load_state_dict_checked(model, init_weights)
+            if ema is not None:
+                ema.load_state_dict(model.state_dict())
 
     n = len(dataset)  # type: ignore[arg-type]
     per_epoch = max(n // cfg.batch_size, 1) if n >= cfg.batch_size else 1

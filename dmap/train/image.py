@@ -21,9 +21,11 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import List, Optional
 from pathlib import Path
 from typing import Any, Callable
 
+from dmap._settings import Choice
 from dmap.errors import ConfigError
 from dmap.mapping import conditions as C
 from dmap.mapping.views import Augmentation, ViewCacheSettings
@@ -31,14 +33,14 @@ from dmap.mapping.views import Augmentation, ViewCacheSettings
 RUN_FILE = "run.json"
 
 
-class ImageModel(Enum):
+class ImageModel(Choice):
     """Which image-space model."""
 
     back_normals = "back_normals"
     mapping = "mapping"
 
 
-class Variant(Enum):
+class Variant(Choice):
     """Single-pass regression or the paper's conditional diffusion model."""
 
     regression = "regression"
@@ -61,7 +63,7 @@ class NetworkSettings:
     ``views.resolution=192`` on a GPU.
     """
 
-    block_out_channels: list[int] = field(default_factory=lambda: [32, 48, 64, 96])
+    block_out_channels: List[int] = field(default_factory=lambda: [32, 48, 64, 96])
     layers_per_block: int = 1
     attention_levels: int = 1
     norm_num_groups: int = 16
@@ -79,6 +81,8 @@ class ImageTrainSettings:
         augmentation: imperfections of the conditions during training.
         network: the UNet.
         train: optimisation (``dmap.train.diffusion.TrainConfig`` fields).
+        init_from: a model folder (``config.json`` + weights, e.g. ``<bundle>/mapping`` of a shipped
+            bundle) whose weights start a fresh run (a run with a checkpoint resumes from it instead).
         cache_root: parent folder of view caches.
         cache_workers: processes rendering the cache.
     """
@@ -99,6 +103,7 @@ class ImageTrainSettings:
     device: str = "auto"
     num_workers: int = 0
     progress: bool = True
+    init_from: Optional[str] = None
     cache_root: str = ".cache/views"
     cache_workers: int = 1
 
@@ -183,4 +188,69 @@ def train_image_model(data_root: str, out_dir: str | Path, s: ImageTrainSettings
             "conditions": list(C.BACK_NORMAL_COND_NAMES if s.model == ImageModel.back_normals else C.MAPPING_COND_NAMES),
             "targets": list(C.BACK_NORMAL_TARGET_NAMES if s.model == ImageModel.back_normals else C.MAPPING_TARGET_NAMES),
             "depth_scale": C.DEPTH_SCALE, "num_parts": C.NUM_PARTS}
-    return train_diffusion(data, unet_config(s), train_config(s), out_dir=out, resume=resume, metadata=meta)
+    init = None
+    if s.init_from and not (out / "checkpoint" / "state.json").is_file():
+        from dmap.mapping.checkpoint import resolve_weights
+
+        folder = resolve_weights(s.init_from)
+        init = folder / ("model.safetensors" if (folder / "model.safetensors").is_file() else "ema.safetensors")
+        log(f"starting from the weights of {folder}")
+    return train_diffusion(data, unet_config(s), train_config(s), out_dir=out, resume=resume, metadata=meta,
+                           init_weights=init)
+
+
+IMAGE_BUNDLE_FORMAT = "dmap.image-model-bundle"
+
+
+def bundle_image_models(runs: dict[str, str | Path], out_dir: str | Path, metrics: dict | None = None,
+                        dtype: str = "float16", log: Callable[[str], None] = print) -> Path:
+    """Copy the EMA weights of image-model runs into a weight bundle with a manifest.
+
+    Args:
+        runs: ``{"back_normals": run folder, "mapping": run folder}`` (either may be missing).
+        out_dir: the bundle folder (``<out_dir>/<model>/config.json + model.safetensors``,
+            ``manifest.json``); written beside, then moved into place.
+        metrics: validation metrics to record.
+        dtype: ``float16`` (stored halves, loaded as float32) or ``float32``.
+
+    Returns:
+        The bundle folder.
+    """
+    import shutil
+
+    import torch
+    from safetensors.torch import load_file, save_file
+
+    from dmap.disp.bundle import sha256_of
+    from dmap.train.data import data_record, select_samples
+
+    out = Path(out_dir)
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    manifest: dict[str, Any] = {"format": IMAGE_BUNDLE_FORMAT, "models": {}, "metrics": metrics or {}}
+    for model, run in runs.items():
+        run = Path(run)
+        ckpt = run / "checkpoint"
+        weights = ckpt / ("ema.safetensors" if (ckpt / "ema.safetensors").is_file() else "model.safetensors")
+        if not weights.is_file():
+            raise ConfigError(f"{run} has no checkpoint to bundle; train it first")
+        state = load_file(str(weights))
+        if dtype == "float16":
+            state = {k: v.to(torch.float16) if v.is_floating_point() else v for k, v in state.items()}
+        (tmp / model).mkdir()
+        save_file(state, str(tmp / model / "model.safetensors"))
+        shutil.copy2(ckpt / "config.json", tmp / model / "config.json")
+        record = json.loads((run / RUN_FILE).read_text())
+        step = json.loads((ckpt / "state.json").read_text())["step"]
+        samples = select_samples(record["data_root"], split="train")
+        manifest["models"][model] = {
+            "step": step, "settings": record["settings"], "num_views": record["num_views"],
+            "data": data_record(samples), "dtype": dtype,
+            "sha256": {f: sha256_of(tmp / model / f) for f in ("config.json", "model.safetensors")},
+        }
+        log(f"{model}: step {step} from {run}")
+    (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.replace(out)
+    return out

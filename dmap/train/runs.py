@@ -54,6 +54,8 @@ def default_out_dir(s: TrainSettings) -> Path:
         return Path(s.out_dir)
     if s.task == Task.bundle:
         return default_weights_dir() / s.bundle.name
+    if s.task == Task.image_bundle:
+        return default_weights_dir() / s.image_bundle.name
     return Path("runs") / s.task.value
 
 

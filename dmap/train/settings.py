@@ -25,6 +25,7 @@ from dmap.errors import ConfigError
 from dmap.isp.networks import ISPConfig
 from dmap.train.data import LABEL_VOCABULARY
 from dmap.train.diffusion import Objective, TrainConfig
+from dmap.train.image import ImageModel, ImageTrainSettings
 from dmap.train.isp import ISPTrainConfig
 from dmap.types import CATEGORIES
 
@@ -38,6 +39,9 @@ class Task(Choice):
     isp = "isp"
     prior = "prior"
     bundle = "bundle"
+    back_normals = "back_normals"
+    mapping = "mapping"
+    image_bundle = "image_bundle"
 
 
 class Split(Choice):
@@ -185,6 +189,23 @@ class BundleSettings:
 
 
 @dataclass
+class ImageBundleSettings:
+    """``task=image_bundle``: the image-model runs that go into a weight bundle.
+
+    Attributes:
+        name: bundle name; the default folder is ``dmap_plugins/assets/weights/<name>``.
+        back_normals_run: run folder of ``task=back_normals`` (``None``: not in the bundle).
+        mapping_run: run folder of ``task=mapping`` (``None``: not in the bundle).
+        dtype: ``float16`` (default) or ``float32`` storage of the EMA weights.
+    """
+
+    name: str = "mapping-local"
+    back_normals_run: Optional[str] = None
+    mapping_run: Optional[str] = None
+    dtype: PriorDtype = PriorDtype.float16
+
+
+@dataclass
 class TrainSettings:
     """Top level of ``conf/train.yaml``.
 
@@ -198,6 +219,9 @@ class TrainSettings:
         prior: ``task=prior`` (steps, seed, device -- ``auto`` trains on CUDA when there is one --,
             progress bars, the UNet, ... of the prior run).
         bundle: ``task=bundle``.
+        back_normals: ``task=back_normals`` (the back-normal model, ``dmap.train.image``).
+        mapping: ``task=mapping`` (the mapping model).
+        image_bundle: ``task=image_bundle``.
     """
 
     task: Task = MISSING
@@ -208,6 +232,9 @@ class TrainSettings:
     isp: ISPTask = field(default_factory=ISPTask)
     prior: PriorTask = field(default_factory=PriorTask)
     bundle: BundleSettings = field(default_factory=BundleSettings)
+    back_normals: ImageTrainSettings = field(default_factory=lambda: ImageTrainSettings(model=ImageModel.back_normals))
+    mapping: ImageTrainSettings = field(default_factory=lambda: ImageTrainSettings(model=ImageModel.mapping))
+    image_bundle: ImageBundleSettings = field(default_factory=ImageBundleSettings)
 
 
 def _check(cond: bool, message: str) -> None:
@@ -240,6 +267,22 @@ def validate(s: TrainSettings) -> None:
                "give bundle.prior_run or bundle.prior_bundle, not both")
         _check(bool(b.name) and "/" not in b.name and "\\" not in b.name and not b.name.startswith("."),
                f"bundle.name {b.name!r} must be a plain folder name, e.g. disp-v3")
+        return
+    if s.task == Task.image_bundle:
+        b = s.image_bundle
+        _check(b.back_normals_run is not None or b.mapping_run is not None,
+               "task=image_bundle needs image_bundle.back_normals_run=<run folder> and/or image_bundle.mapping_run=<run folder>")
+        _check(bool(b.name) and "/" not in b.name and not b.name.startswith("."),
+               f"image_bundle.name {b.name!r} must be a plain folder name, e.g. mapping-v1")
+        return
+    if s.task in (Task.back_normals, Task.mapping):
+        m = getattr(s, s.task.value)
+        _check(m.model.value == s.task.value, f"{s.task.value}.model must be {s.task.value}")
+        _check(m.steps >= 0 and m.batch_size >= 1, f"{s.task.value}.steps must be >= 0 and batch_size >= 1")
+        _check(m.views.views_per_drape >= 1 and m.views.resolution % 8 == 0,
+               f"{s.task.value}.views: views_per_drape >= 1 and a resolution divisible by 8")
+        _check(m.init_from is None or Path(m.init_from).exists() or "://" in m.init_from,
+               f"{s.task.value}.init_from={m.init_from} does not exist; name a model folder (config.json + weights)")
         return
     bad = [c for c in s.data.categories if c not in CATEGORIES]
     _check(not bad and bool(s.data.categories),

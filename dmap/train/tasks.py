@@ -304,10 +304,33 @@ def run_bundle(s: TrainSettings, out: Path, cfg_yaml: str = "") -> Path:
     return out
 
 
+def run_image_model(s: TrainSettings, out: Path, cfg_yaml: str) -> Any:
+    """``task=back_normals`` / ``task=mapping``: ``dmap.train.image.train_image_model``."""
+    from dmap.train.image import train_image_model
+
+    m = getattr(s, s.task.value)
+    result = train_image_model(s.data.root, out, m, resume=s.resume)
+    if cfg_yaml:
+        (out / runs.CONFIG_FILE).write_text(cfg_yaml)
+    return {"step": result.step, "checkpoint": str(result.checkpoint_dir)}
+
+
+def run_image_bundle(s: TrainSettings, out: Path, cfg_yaml: str) -> Path:
+    """``task=image_bundle``: the EMA weights of image-model runs into a bundle with a manifest."""
+    from dmap.train.image import bundle_image_models
+
+    b = s.image_bundle
+    chosen = {"back_normals": b.back_normals_run, "mapping": b.mapping_run}
+    return bundle_image_models({k: v for k, v in chosen.items() if v}, out, dtype=b.dtype.value)
+
+
 TASKS: dict[Task, Callable[[TrainSettings, Path, str], Any]] = {
     Task.isp: run_isp,
     Task.prior: run_prior,
     Task.bundle: run_bundle,
+    Task.back_normals: run_image_model,
+    Task.mapping: run_image_model,
+    Task.image_bundle: run_image_bundle,
 }
 """The function of each task: ``(settings, run folder, composed config as YAML) -> result``."""
 

@@ -269,3 +269,38 @@ def test_dmap_export_writes_checked_onnx_files(tmp_path, cli_env):
     bad = subprocess.run([script("dmap-export"), f"image_models={tmp_path / 'none'}"], env=cli_env,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1 and bad.stderr.count("\n") == 1 and "not found" in bad.stderr
+
+
+def test_dmap_train_image_tasks_bundle_and_plugin(tmp_path, cli_env):
+    """dmap-train task=back_normals, then task=image_bundle; the plugin loads the bundle's model."""
+    import json
+    import subprocess
+
+    from conftest import script
+    from dmap.mapping import conditions as C
+    from dmap.mapping.checkpoint import load_image_network
+
+    tiny = ["back_normals.network.block_out_channels=[8,16]", "back_normals.network.norm_num_groups=4",
+            "back_normals.network.attention_head_dim=4", "back_normals.views.views_per_drape=1",
+            f"back_normals.cache_root={tmp_path / 'views'}", "back_normals.batch_size=2", "threads=1"]
+    run = tmp_path / "bn"
+    cmd = [script("dmap-train"), "task=back_normals", f"data.root={FIXTURE}", f"out_dir={run}", *tiny]
+    done = subprocess.run(cmd + ["back_normals.steps=2"], env=cli_env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    bundle = tmp_path / "bundle"
+    done = subprocess.run([script("dmap-train"), "task=image_bundle", f"image_bundle.back_normals_run={run}",
+                           f"out_dir={bundle}"], env=cli_env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    assert manifest["models"]["back_normals"]["step"] == 2 and manifest["models"]["back_normals"]["dtype"] == "float16"
+    net = load_image_network(str(bundle / "back_normals"), "back_normal_model", C.BACK_NORMAL_COND_CHANNELS,
+                             C.BACK_NORMAL_TARGET_CHANNELS)
+    assert net.in_channels == 0 and tuple(net.sample_size) == (128, 128)
+    # a fresh run starts from the bundle's weights; a wrong init_from is one line before anything runs
+    fresh = subprocess.run(cmd[:3] + [f"out_dir={tmp_path / 'bn2'}", *tiny, "back_normals.steps=1",
+                                      f"back_normals.init_from={bundle / 'back_normals'}"],
+                           env=cli_env, capture_output=True, text=True, timeout=600)
+    assert fresh.returncode == 0 and "starting from the weights" in fresh.stdout + fresh.stderr
+    bad = subprocess.run(cmd[:3] + ["back_normals.init_from=/no/such/model"], env=cli_env,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "init_from=/no/such/model does not exist" in bad.stderr
