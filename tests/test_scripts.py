@@ -153,10 +153,12 @@ def test_parse_settings_types_values_and_rejects_unknown_keys():
     from dmap.evaluate import parse_settings
     from dmap_plugins.disp import DISPConfig
 
-    got = parse_settings(DISPConfig, ["start=nearest_fill", "strength=0.25", "keep_observed=true", "steps=7"])
-    assert got == {"start": "nearest_fill", "strength": 0.25, "keep_observed": True, "steps": 7}
-    for bad, needle in (("nope=1", "KEY one of"), ("steps=many", "takes a int"), ("keep_observed=maybe", "bool"),
-                        ("steps", "KEY=VALUE")):
+    got = parse_settings(DISPConfig, ["start.kind=nearest_fill", "start.strength=0.25", "keep_observed=true",
+                                      "sampler.num_steps=7"])
+    assert got == {"start": {"kind": "nearest_fill", "strength": 0.25}, "keep_observed": True,
+                   "sampler": {"num_steps": 7}}
+    for bad, needle in (("nope=1", "KEY one of"), ("sampler.num_steps=many", "takes a int"),
+                        ("keep_observed=maybe", "bool"), ("steps", "KEY=VALUE"), ("start.kind=xx", "Start")):
         with pytest.raises(ConfigError, match=needle):
             parse_settings(DISPConfig, [bad])
 
