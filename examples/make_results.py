@@ -60,8 +60,6 @@ CONFIGS = [
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start.kind=skinned_rest",
       "garment_prior.start.strength=0.05", "garment_prior.keep_observed=true",
       "garment_prior.guidance.silhouette_weight=2", "garment_prior.grid_resolution=128"]),
-    ("A retrained ISP (checkpoints/disp-v5: the ISP on 946 samples and 1,024 pattern-only garments, with the disp-v4 prior): DISP prior started from the skinned ISP rest garment, with the free-space term, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.weights=checkpoints/disp-v5"]),
     ("Without occlusion by the body (garment_prior.free_space_occlusion=false): DISP prior started from the skinned ISP rest garment, front and back observed",
      ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.free_space_occlusion=false"]),
     ("Without the silhouette cut (carving and hinge margin only): DISP prior started from the skinned ISP rest garment, front and back observed",
