@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dmap._settings import nested
 from dmap.hookspecs import hookimpl
 from dmap.mapping.settings import MappingSettings, SamplingSettings
 
@@ -31,6 +32,9 @@ class BackNormalTorchConfig:
     sampling: SamplingSettings = field(default_factory=SamplingSettings)
     threads: int = 0
 
+    def __post_init__(self) -> None:
+        self.sampling = nested(SamplingSettings, self.sampling)
+
 
 @dataclass
 class MappingTorchConfig:
@@ -47,21 +51,30 @@ class MappingTorchConfig:
     inference: MappingSettings = field(default_factory=MappingSettings)
     threads: int = 0
 
+    def __post_init__(self) -> None:
+        self.inference = nested(MappingSettings, self.inference)
+
 
 @dataclass
 class BackNormalOnnxConfig:
     """Back normals from an ONNX model that meets the back-normal contract (docs/onnx.md).
 
     Attributes:
-        model_path: the ``.onnx`` file (an asset URI or a path).
+        model_path: the ``.onnx`` file (an asset URI or a path); empty: the torch network ``weights``
+            exported to ONNX on first use (into ``~/.cache/dmap/onnx``, checked for parity).
+        weights: the checkpoint folder exported when ``model_path`` is empty.
         sampling: DDIM settings when the model is a diffusion model (it has inputs ``x_t`` and ``t``).
         threads: onnxruntime intra-op threads (0 = its default).
     """
 
     name: str = "onnx"
-    model_path: str = DEFAULT_BUNDLE + "/back_normals.onnx"
+    model_path: str = ""
+    weights: str = DEFAULT_BUNDLE + "/back_normals"
     sampling: SamplingSettings = field(default_factory=SamplingSettings)
     threads: int = 0
+
+    def __post_init__(self) -> None:
+        self.sampling = nested(SamplingSettings, self.sampling)
 
 
 @dataclass
@@ -69,22 +82,30 @@ class MappingOnnxConfig:
     """Pattern coordinates and garment depth from an ONNX model that meets the mapping contract.
 
     Attributes:
-        model_path: the ``.onnx`` file (an asset URI or a path).
+        model_path: the ``.onnx`` file (an asset URI or a path); empty: the torch network ``weights``
+            exported to ONNX on first use (into ``~/.cache/dmap/onnx``, checked for parity).
+        weights: the checkpoint folder exported when ``model_path`` is empty.
         inference: body order and DDIM settings.
         threads: onnxruntime intra-op threads (0 = its default).
     """
 
     name: str = "onnx"
-    model_path: str = DEFAULT_BUNDLE + "/mapping.onnx"
+    model_path: str = ""
+    weights: str = DEFAULT_BUNDLE + "/mapping"
     inference: MappingSettings = field(default_factory=MappingSettings)
     threads: int = 0
 
+    def __post_init__(self) -> None:
+        self.inference = nested(MappingSettings, self.inference)
 
-def _onnx(path: str, stage: str, cond_channels: int, out_channels: int, threads: int):
-    from dmap.mapping.checkpoint import resolve_weights
+
+def _onnx(cfg, stage: str, cond_channels: int, out_channels: int, threads: int):
+    from dmap.mapping.checkpoint import onnx_from_checkpoint, resolve_weights
     from dmap.mapping.onnx_network import OnnxImageNetwork
 
-    return OnnxImageNetwork(resolve_weights(path), stage, cond_channels, out_channels, threads)
+    path = (resolve_weights(cfg.model_path) if cfg.model_path
+            else onnx_from_checkpoint(cfg.weights, stage, cond_channels, out_channels))
+    return OnnxImageNetwork(path, stage, cond_channels, out_channels, threads)
 
 
 def _load(weights: str, stage: str, cond_channels: int, out_channels: int, threads: int):
@@ -104,7 +125,7 @@ class BackNormalModel:
         from dmap.mapping import conditions as C
 
         args = ("back_normal_model", C.BACK_NORMAL_COND_CHANNELS, C.BACK_NORMAL_TARGET_CHANNELS, cfg.threads)
-        self.net = _onnx(cfg.model_path, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
+        self.net = _onnx(cfg, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
         self.sampling = cfg.sampling
 
     def predict(self, normals, body, category, ctx):
@@ -120,7 +141,7 @@ class MappingModel:
         from dmap.mapping import conditions as C
 
         args = ("mapping_model", C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS, cfg.threads)
-        self.net = _onnx(cfg.model_path, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
+        self.net = _onnx(cfg, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
         self.settings = cfg.inference
 
     def predict(self, normals, body, category, ctx):

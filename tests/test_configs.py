@@ -21,10 +21,7 @@ def _build(cfg):
     return Pipeline.from_config(cfg, REGISTRY)
 
 
-WITHOUT_SHIPPED_WEIGHTS: set[tuple[str, str]] = {
-    ("back_normal_model", "torch"), ("back_normal_model", "onnx"),  # builtin://weights/mapping-v1 is not trained yet
-    ("mapping_model", "torch"), ("mapping_model", "onnx"),
-}
+WITHOUT_SHIPPED_WEIGHTS: set[tuple[str, str]] = set()
 """(stage, name) of the options whose default weights are not shipped: each must fail to build with a
 one-line error about its weights (a ModelFileError, or the asset that no plugin provides); every
 other option must build."""

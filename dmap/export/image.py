@@ -8,6 +8,7 @@ channel names) in the model's ``metadata_props``.
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -68,7 +69,7 @@ def export_image_network(model: Any, path: str | Path, stage: str, metadata: dic
     names = list(feeds)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".onnx.partial")
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.onnx.partial")  # concurrent exports never share it
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
         torch.onnx.export(wrapper, tuple(feeds.values()), str(tmp), input_names=names, output_names=["out"],

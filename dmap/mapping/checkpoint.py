@@ -76,3 +76,39 @@ def read_metadata(location: str) -> dict:
         return json.loads((path / "config.json").read_text()).get("metadata", {})
     except (OSError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"{path / 'config.json'}: {exc}") from None
+
+
+def onnx_cache_dir() -> Path:
+    """Where ONNX files exported on first use go: ``$DMAP_CACHE_DIR/onnx`` or ``~/.cache/dmap/onnx``."""
+    import os
+
+    root = os.environ.get("DMAP_CACHE_DIR") or str(Path.home() / ".cache" / "dmap")
+    return Path(root) / "onnx"
+
+
+def onnx_from_checkpoint(location: str, stage: str, cond_channels: int, out_channels: int) -> Path:
+    """The ONNX form of a torch checkpoint folder, exported into the cache on first use.
+
+    The shipped bundles hold each network once (as safetensors); the ONNX file is made from them
+    (``dmap.export.image``), checked for parity with torch, and kept under a name that carries the
+    weights' sha256, so a changed checkpoint is exported again.
+
+    Returns:
+        The ``.onnx`` file.
+    """
+    from dmap.disp.bundle import sha256_of
+    from dmap.export.image import export_image_network, parity
+
+    folder = resolve_weights(location)
+    net = load_image_network(str(folder), stage, cond_channels, out_channels)
+    weights = folder / ("model.safetensors" if (folder / "model.safetensors").is_file() else "ema.safetensors")
+    path = onnx_cache_dir() / f"{stage}-{sha256_of(weights)[:16]}.onnx"
+    if not path.is_file():
+        model = net.model
+        export_image_network(model, path, stage, {"dmap.source": str(folder)})
+        err = parity(model, path)
+        if err > 1e-4:
+            path.unlink()
+            raise ModelFileError(f"{stage}: the ONNX export of {folder} differs from torch by {err:.2e}; "
+                                 "use the torch option")
+    return path

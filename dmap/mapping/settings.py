@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dmap._settings import nested
+
 
 @dataclass
 class SamplingSettings:
@@ -33,3 +35,6 @@ class MappingSettings:
     body_order: bool = True
     body_gap: float = 0.0
     sampling: SamplingSettings = field(default_factory=SamplingSettings)
+
+    def __post_init__(self) -> None:
+        self.sampling = nested(SamplingSettings, self.sampling)

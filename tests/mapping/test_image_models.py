@@ -304,3 +304,24 @@ def test_dmap_train_image_tasks_bundle_and_plugin(tmp_path, cli_env):
     bad = subprocess.run(cmd[:3] + ["back_normals.init_from=/no/such/model"], env=cli_env,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "init_from=/no/such/model does not exist" in bad.stderr
+
+
+@pytest.mark.parametrize("backend", ["torch", "onnx"])
+def test_learned_mapping_runs_from_the_composed_config(tmp_path, monkeypatch, backend):
+    """The shipped networks, composed by Hydra as dmap-reconstruct does, reconstruct a fixture sample."""
+    from dmap.cli.config import compose
+    from dmap.evaluate import score
+    from dmap.io import load_context
+    from dmap.pipeline import Pipeline
+
+    monkeypatch.setenv("DMAP_CACHE_DIR", str(tmp_path))  # the ONNX form is exported here on first use
+    cfg = compose("reconstruct", [f"back_normal_model={backend}", f"mapping_model={backend}",
+                                  "garment_prior=nearest_fill"])
+    ctx = load_context(FIXTURE / "trousers" / "000000.npz")
+    result = Pipeline.from_config(cfg).run(ctx)
+    m = result.observations.mapping
+    assert m.mask_back.any() and set(np.unique(m.coords_front[2][m.mask_front])) <= {-1.0, 1.0}
+    metrics = score(result.garment.mesh, ctx.ground_truth)
+    assert metrics["chamfer_cm"] < 5.0 and metrics["iou"] > 0.8, metrics  # a learned, not a random, mapping
+    if backend == "onnx":
+        assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 2
