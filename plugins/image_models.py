@@ -56,47 +56,31 @@ class MappingTorchConfig:
 
 
 @dataclass
-class BackNormalOnnxConfig:
+class BackNormalOnnxConfig(BackNormalTorchConfig):
     """Back normals from an ONNX model that meets the back-normal contract (docs/onnx.md).
 
-    Attributes:
+    Attributes (besides the torch option's ``weights``, ``sampling``, ``threads``):
         model_path: the ``.onnx`` file (an asset URI or a path); empty: the torch network ``weights``
-            exported to ONNX on first use (into ``~/.cache/dmap/onnx``, checked for parity).
-        weights: the checkpoint folder exported when ``model_path`` is empty.
-        sampling: DDIM settings when the model is a diffusion model (it has inputs ``x_t`` and ``t``).
-        threads: onnxruntime intra-op threads (0 = its default).
+            exported to ONNX on first use (into ``~/.cache/dmap/onnx``, checked for parity). A
+            diffusion model (inputs ``x_t`` and ``t``) is sampled with ``sampling``; ``threads`` are
+            onnxruntime's intra-op threads.
     """
 
     name: str = "onnx"
     model_path: str = ""
-    weights: str = DEFAULT_BUNDLE + "/back_normals"
-    sampling: SamplingSettings = field(default_factory=SamplingSettings)
-    threads: int = 0
-
-    def __post_init__(self) -> None:
-        self.sampling = nested(SamplingSettings, self.sampling)
 
 
 @dataclass
-class MappingOnnxConfig:
+class MappingOnnxConfig(MappingTorchConfig):
     """Pattern coordinates and garment depth from an ONNX model that meets the mapping contract.
 
-    Attributes:
+    Attributes (besides the torch option's ``weights``, ``inference``, ``threads``):
         model_path: the ``.onnx`` file (an asset URI or a path); empty: the torch network ``weights``
             exported to ONNX on first use (into ``~/.cache/dmap/onnx``, checked for parity).
-        weights: the checkpoint folder exported when ``model_path`` is empty.
-        inference: body order and DDIM settings.
-        threads: onnxruntime intra-op threads (0 = its default).
     """
 
     name: str = "onnx"
     model_path: str = ""
-    weights: str = DEFAULT_BUNDLE + "/mapping"
-    inference: MappingSettings = field(default_factory=MappingSettings)
-    threads: int = 0
-
-    def __post_init__(self) -> None:
-        self.inference = nested(MappingSettings, self.inference)
 
 
 def _onnx(cfg, stage: str, cond_channels: int, out_channels: int, threads: int):
