@@ -201,12 +201,12 @@ def test_an_onnx_denoiser_drives_the_sampler_with_jacobian_free_guidance_only(tm
     assert isinstance(onnx_net, Denoiser) and isinstance(torch_net, Denoiser)
     assert torch_net.differentiable and not onnx_net.differentiable
 
-    class PullToZero:  # rho * grad of |x0|^2 / 2 with eps held constant, or through eps
+    class PullToZero:  # rho_t * grad of |x0|^2 / 2 with eps held constant, or through eps
         def __init__(self, exact):
             self.requires_model_grad = exact
 
-        def __call__(self, x_t, t, eps, alpha_bar_t):
-            return 0.1 * (x_t - (1 - alpha_bar_t).sqrt() * eps.detach()) / alpha_bar_t
+        def __call__(self, x_t, t, eps, alpha_bar_t):  # rho_t = 0.1 alpha_bar_t keeps x_t of order 1
+            return 0.1 * (x_t - (1 - alpha_bar_t).sqrt() * eps.detach())
 
     cond = torch.randn(1, C.MAPPING_COND_CHANNELS, 128, 128, generator=torch.Generator().manual_seed(0))
     x_T = torch.randn(1, C.MAPPING_TARGET_CHANNELS, 128, 128, generator=torch.Generator().manual_seed(1))
