@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from dmap.errors import ModelFileError, NumericalError
+from dmap.errors import ModelFileError
 
 IMAGE_MODELS = {"back_normals": "back_normal_model", "mapping": "mapping_model"}
 """Sub-folder of an image-model bundle -> stage."""
@@ -46,9 +46,9 @@ def export_image_bundle(bundle: str, out_dir: str | Path | None = None, toleranc
         NumericalError: a parity above ``tolerance``.
     """
     from dmap.diffusion.unet import load_denoiser
-    from dmap.export.image import export_image_network, parity
-    from dmap.mapping.checkpoint import resolve_weights
     from dmap.disp.bundle import sha256_of
+    from dmap.export.image import export_checked
+    from dmap.mapping.checkpoint import resolve_weights, weights_file
 
     root = resolve_weights(bundle)
     out = Path(out_dir) if out_dir else root
@@ -57,19 +57,13 @@ def export_image_bundle(bundle: str, out_dir: str | Path | None = None, toleranc
         folder = root / sub
         if not folder.is_dir():
             continue
-        weights = "model.safetensors" if (folder / "model.safetensors").is_file() else "ema.safetensors"
         try:
-            model, meta = load_denoiser(folder, weights_file=weights)
+            model, meta = load_denoiser(folder, weights_file=weights_file(folder).name)
         except (FileNotFoundError, ValueError) as exc:
             raise ModelFileError(f"{folder}: {exc}") from None
-        path = export_image_network(model.float(), out / f"{sub}.onnx", stage,
-                                    {"dmap.source": str(folder), **{f"dmap.{k}": v for k, v in meta.items()
-                                                                    if k in ("variant", "conditions", "targets")}})
-        err = parity(model.float(), path)
-        if err > tolerance:
-            path.unlink()
-            raise NumericalError(f"{path.name}: torch and onnxruntime differ by {err:.2e} (> {tolerance}); "
-                                 "the export was removed")
+        path = out / f"{sub}.onnx"
+        err = export_checked(model.float(), path, stage, {"dmap.source": str(folder), **{
+            f"dmap.{k}": v for k, v in meta.items() if k in ("variant", "conditions", "targets")}}, tolerance)
         record[path.name] = {"stage": stage, "parity": err, "sha256": sha256_of(path)}
         log(f"{path}: parity {err:.2e}")
     if not record:

@@ -97,3 +97,24 @@ def parity(model: Any, path: str | Path, batch: int = 2, seed: int = 1) -> float
         ref = model.eval()(feeds.get("x_t"), feeds.get("t", 0), feeds["cond"], feeds["category"])
     got = net(feeds.get("x_t"), feeds.get("t", 0), feeds["cond"], feeds["category"])
     return float(np.abs(got.numpy() - ref.numpy()).max())
+
+
+def export_checked(model: Any, path: str | Path, stage: str, metadata: dict | None = None,
+                   tolerance: float = 1e-4) -> float:
+    """:func:`export_image_network` then :func:`parity`; a file above ``tolerance`` is removed.
+
+    Returns:
+        The parity (max absolute difference torch vs onnxruntime).
+
+    Raises:
+        NumericalError: the parity is above ``tolerance`` (the file is gone).
+    """
+    from dmap.errors import NumericalError
+
+    path = export_image_network(model, path, stage, metadata)
+    err = parity(model, path)
+    if err > tolerance:
+        path.unlink()
+        raise NumericalError(f"{stage}: the ONNX export {path.name} differs from torch by {err:.2e} "
+                             f"(> {tolerance}); the file was removed, use the torch option")
+    return err

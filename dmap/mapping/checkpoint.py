@@ -30,6 +30,13 @@ def resolve_weights(location: str) -> Path:
     return path
 
 
+def weights_file(folder: Path) -> Path:
+    """The weights of a model folder: ``model.safetensors`` (a bundle), else ``ema.safetensors``
+    (a training run's ``checkpoint/``)."""
+    model = folder / "model.safetensors"
+    return model if model.is_file() or not (folder / "ema.safetensors").is_file() else folder / "ema.safetensors"
+
+
 def load_image_network(location: str, stage: str, cond_channels: int, out_channels: int):
     """Load and check a torch image network.
 
@@ -49,11 +56,8 @@ def load_image_network(location: str, stage: str, cond_channels: int, out_channe
     from dmap.diffusion.denoiser import TorchDenoiser
 
     path = resolve_weights(location)
-    weights = "model.safetensors"
-    if not (path / weights).is_file() and (path / "ema.safetensors").is_file():
-        weights = "ema.safetensors"
     try:
-        model, meta = load_denoiser(path, weights_file=weights)
+        model, meta = load_denoiser(path, weights_file=weights_file(path).name)
     except (FileNotFoundError, ValueError) as exc:
         raise ModelFileError(f"{stage} weights {path}: {exc}") from None
     cfg = model.config
@@ -97,18 +101,11 @@ def onnx_from_checkpoint(location: str, stage: str, cond_channels: int, out_chan
         The ``.onnx`` file.
     """
     from dmap.disp.bundle import sha256_of
-    from dmap.export.image import export_image_network, parity
+    from dmap.export.image import export_checked
 
     folder = resolve_weights(location)
     net = load_image_network(str(folder), stage, cond_channels, out_channels)
-    weights = folder / ("model.safetensors" if (folder / "model.safetensors").is_file() else "ema.safetensors")
-    path = onnx_cache_dir() / f"{stage}-{sha256_of(weights)[:16]}.onnx"
+    path = onnx_cache_dir() / f"{stage}-{sha256_of(weights_file(folder))[:16]}.onnx"
     if not path.is_file():
-        model = net.model
-        export_image_network(model, path, stage, {"dmap.source": str(folder)})
-        err = parity(model, path)
-        if err > 1e-4:
-            path.unlink()
-            raise ModelFileError(f"{stage}: the ONNX export of {folder} differs from torch by {err:.2e}; "
-                                 "use the torch option")
+        export_checked(net.model, path, stage, {"dmap.source": str(folder)})
     return path

@@ -20,12 +20,11 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import List, Optional
 from pathlib import Path
 from typing import Any, Callable
 
-from dmap._settings import Choice
+from dmap._settings import Choice, settings_dict
 from dmap.errors import ConfigError
 from dmap.mapping import conditions as C
 from dmap.mapping.views import Augmentation, ViewCacheSettings
@@ -133,18 +132,6 @@ def train_config(s: ImageTrainSettings) -> Any:
                        seed=s.seed, device=s.device, num_workers=s.num_workers, progress=s.progress)
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, Enum):
-        return obj.value
-    if dataclasses.is_dataclass(obj):
-        return {k: _jsonable(v) for k, v in dataclasses.asdict(obj).items()}
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
 def prepare_views(data_root: str, s: ImageTrainSettings, log: Callable[[str], None] = print) -> Path:
     """Render (or reuse) the view cache of every sample under ``data_root`` (all splits)."""
     from dmap.mapping.views import build_view_cache
@@ -181,7 +168,7 @@ def train_image_model(data_root: str, out_dir: str | Path, s: ImageTrainSettings
                        max_drapes=max_drapes)
     log(f"{s.model.value} ({s.variant.value}): {len(data)} views of the train split from {cache}")
     out.mkdir(parents=True, exist_ok=True)
-    record = {"task": s.model.value, "settings": _jsonable(s), "data_root": str(data_root),
+    record = {"task": s.model.value, "settings": settings_dict(s), "data_root": str(data_root),
               "view_cache": str(cache), "num_views": len(data)}
     (out / RUN_FILE).write_text(json.dumps(record, indent=2))
     meta = {"image_model": s.model.value, "variant": s.variant.value,
@@ -190,10 +177,10 @@ def train_image_model(data_root: str, out_dir: str | Path, s: ImageTrainSettings
             "depth_scale": C.DEPTH_SCALE, "num_parts": C.NUM_PARTS}
     init = None
     if s.init_from and not (out / "checkpoint" / "state.json").is_file():
-        from dmap.mapping.checkpoint import resolve_weights
+        from dmap.mapping.checkpoint import resolve_weights, weights_file
 
         folder = resolve_weights(s.init_from)
-        init = folder / ("model.safetensors" if (folder / "model.safetensors").is_file() else "ema.safetensors")
+        init = weights_file(folder)
         log(f"starting from the weights of {folder}")
     return train_diffusion(data, unet_config(s), train_config(s), out_dir=out, resume=resume, metadata=meta,
                            init_weights=init)
