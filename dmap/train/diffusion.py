@@ -20,11 +20,15 @@ Layout of ``out_dir``::
     checkpoint/state.json         {"step": ...}
     loss.jsonl                    one JSON object per logged step
 
+Under ``torchrun`` the loop is data-parallel (``dmap.train.distributed``): ``batch_size`` is the
+global batch, split over the processes; rank 0 writes the folder.
+
 ``load_denoiser(out_dir / "checkpoint", weights_file="ema.safetensors")`` gives the model to sample with.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import json
@@ -37,10 +41,11 @@ from typing import Any, Iterator
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler
 
 from dmap._settings import Choice, nested
 from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
+from dmap.train import distributed as ddp
 from dmap.train.data import truncate_log
 from dmap.diffusion.unet import (CONFIG_FILE, WEIGHTS_FILE, DenoiserModel, UNetConfig,
                                  load_state_dict_checked, save_denoiser)
@@ -67,7 +72,8 @@ class TrainConfig:
 
     Attributes:
         steps: Total optimiser steps (a resumed run continues up to this number).
-        batch_size: Samples per step.
+        batch_size: Samples per step: the global batch, split over the processes of a DDP run
+            (``dmap.train.distributed``).
         lr: Peak AdamW learning rate.
         weight_decay: AdamW weight decay.
         betas: AdamW betas.
@@ -142,13 +148,19 @@ def _resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _batches(dataset: Dataset, cfg: TrainConfig, start_epoch: int) -> Iterator[dict[str, torch.Tensor]]:
+def _batches(dataset: Dataset, cfg: TrainConfig, start_epoch: int,
+             world: ddp.World = ddp.World()) -> Iterator[dict[str, torch.Tensor]]:
     epoch = start_epoch
     drop_last = len(dataset) >= cfg.batch_size  # type: ignore[arg-type]
     while True:
         gen = torch.Generator().manual_seed(cfg.seed * 7919 + epoch)
-        loader = DataLoader(dataset, batch_size=cfg.batch_size, shuffle=True, generator=gen,
-                            drop_last=drop_last, num_workers=cfg.num_workers)
+        if world.distributed:  # the batches of one process (same draws from gen), each rank taking its slice
+            order = BatchSampler(RandomSampler(dataset, generator=gen), cfg.batch_size, drop_last)
+            loader = DataLoader(dataset, batch_sampler=ddp.ShardedBatchSampler(order, world.rank, world.size),
+                                generator=gen, num_workers=cfg.num_workers)
+        else:
+            loader = DataLoader(dataset, batch_size=cfg.batch_size, shuffle=True, generator=gen,
+                                drop_last=drop_last, num_workers=cfg.num_workers)
         for batch in loader:
             yield batch
         epoch += 1
@@ -164,19 +176,24 @@ def _ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
 
 
 def _loss(model: DenoiserModel, batch: dict[str, torch.Tensor], cfg: TrainConfig,
-          schedule: NoiseSchedule | None, gen: torch.Generator, device: torch.device) -> torch.Tensor:
+          schedule: NoiseSchedule | None, gen: torch.Generator, device: torch.device,
+          rows: tuple[int, int] | None = None) -> torch.Tensor:
+    """The batch's loss; ``rows = (lo, total)``: the batch is rows ``lo...`` of a global batch of
+    ``total`` (a DDP rank's slice), whose timesteps and noise are drawn whole and sliced alike."""
+    config = ddp.unwrap(model).config
     x0 = batch["x0"].to(device, torch.float32)
     cond = batch.get("cond")
     cond = None if cond is None else cond.to(device, torch.float32)
-    category = batch.get("category") if model.config.num_class_embeds is not None else None
-    if model.config.num_class_embeds is not None and category is None:
+    category = batch.get("category") if config.num_class_embeds is not None else None
+    if config.num_class_embeds is not None and category is None:
         raise ValueError("train_diffusion: the model has a class embedding but the batch has no 'category'")
     if category is not None:
         category = torch.as_tensor(category).to(device, torch.long)
     if cfg.objective == "epsilon":
         bsz = x0.shape[0]
-        t = torch.randint(0, schedule.num_train_timesteps, (bsz,), generator=gen).to(device)
-        eps = torch.randn(x0.shape, generator=gen).to(device)
+        lo, total = rows or (0, bsz)
+        t = torch.randint(0, schedule.num_train_timesteps, (total,), generator=gen)[lo:lo + bsz].to(device)
+        eps = torch.randn((total, *x0.shape[1:]), generator=gen)[lo:lo + bsz].to(device)
         x_t = schedule.q_sample(x0, t, eps)
         pred, target = model(x_t, t, cond, category), eps
     else:
@@ -212,6 +229,15 @@ def _write_checkpoint(out_dir: Path, model: DenoiserModel, ema: DenoiserModel | 
     return final
 
 
+def _save_checkpoint(world: ddp.World, out_dir: Path, model: DenoiserModel, ema: DenoiserModel | None,
+                     optimizer: torch.optim.Optimizer, step: int, metadata: dict[str, Any]) -> Path:
+    """Rank 0 writes the checkpoint (:func:`_write_checkpoint`); every rank waits until it is in place."""
+    if world.main:
+        _write_checkpoint(out_dir, model, ema, optimizer, step, metadata)
+    ddp.barrier()
+    return out_dir / CHECKPOINT_DIR
+
+
 def train_diffusion(
     dataset: Dataset,
     unet_config: UNetConfig,
@@ -236,6 +262,10 @@ def train_diffusion(
 
     Returns:
         A :class:`TrainResult`.
+
+    Under ``torchrun`` (``WORLD_SIZE > 1``) each process trains a DDP replica on its slice of every
+    batch and rank 0 writes ``out_dir`` (``dmap.train.distributed``); the process group is created here
+    (``gloo`` on the CPU, ``nccl`` on CUDA) unless the caller made one.
     """
     from tqdm.auto import tqdm
 
@@ -247,7 +277,10 @@ def train_diffusion(
         raise ValueError("train_diffusion: objective='epsilon' needs in_channels == out_channels")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    device = _resolve_device(cfg.device)
+    ddp.release_others()  # under dmap-train, rank 0 has prepared the run folder by now
+    device = ddp.rank_device(_resolve_device(cfg.device))
+    owned = ddp.init(device=device)
+    world = ddp.world()
     torch.manual_seed(cfg.seed)
     model = DenoiserModel(unet_config).to(device)
     ema = copy.deepcopy(model).requires_grad_(False) if cfg.ema_decay is not None else None
@@ -274,9 +307,10 @@ def train_diffusion(
         optimizer.load_state_dict(torch.load(ckpt / OPTIMIZER_FILE, map_location=device,
                                              weights_only=True))
         step = int(json.loads((ckpt / STATE_FILE).read_text())["step"])
-        truncate_log(log_path, step)
+        if world.main:
+            truncate_log(log_path, step)
     else:
-        if log_path.exists():
+        if world.main and log_path.exists():
             log_path.unlink()
         if init_weights is not None:
             load_state_dict_checked(model, init_weights)
@@ -285,21 +319,26 @@ def train_diffusion(
 
     n = len(dataset)  # type: ignore[arg-type]
     per_epoch = max(n // cfg.batch_size, 1) if n >= cfg.batch_size else 1
-    batches = _batches(dataset, cfg, start_epoch=step // per_epoch)
+    rows = None
+    if world.distributed:  # this rank's rows of every global batch
+        rows = (ddp.shard(min(n, cfg.batch_size), world.rank, world.size)[0], min(n, cfg.batch_size))
+    batches = _batches(dataset, cfg, start_epoch=step // per_epoch, world=world)
     for _ in range(step % per_epoch):  # replay the position inside the current epoch
         next(batches)
 
-    model.train()
-    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc=f"train {cfg.objective}")
+    net = ddp.wrap(model, device)
+    net.train()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not (cfg.progress and world.main),
+               desc=f"train {cfg.objective}")
     running, count, t0 = 0.0, 0, time.perf_counter()
-    with log_path.open("a") as log:
+    with log_path.open("a") if world.main else contextlib.nullcontext() as log:
         while step < cfg.steps:
             batch = next(batches)
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
             lr = cfg.lr * min(1.0, (step + 1) / max(cfg.warmup_steps, 1))
             for group in optimizer.param_groups:
                 group["lr"] = lr
-            loss = _loss(model, batch, cfg, schedule, gen, device)
+            loss = _loss(net, batch, cfg, schedule, gen, device, rows)
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"train_diffusion: non-finite loss at step {step}")
             optimizer.zero_grad(set_to_none=True)
@@ -314,17 +353,21 @@ def train_diffusion(
             count += 1
             bar.update(1)
             if step % cfg.log_every == 0 or step == cfg.steps:
-                mean = running / count
+                mean = ddp.mean_over_ranks(running / count)
                 bar.set_postfix(loss=f"{mean:.4f}")
-                log.write(json.dumps({"step": step, "loss": mean, "lr": lr,
-                                      "grad_norm": float(grad_norm),
-                                      "time_s": round(time.perf_counter() - t0, 3)}) + "\n")
-                log.flush()
+                if log is not None:
+                    record = {"step": step, "loss": mean, "lr": lr, "grad_norm": float(grad_norm),
+                              "time_s": round(time.perf_counter() - t0, 3)}
+                    if world.distributed:
+                        record["world_size"] = world.size
+                    log.write(json.dumps(record) + "\n")
+                    log.flush()
                 running, count = 0.0, 0
             if step % cfg.checkpoint_every == 0 and step < cfg.steps:
-                _write_checkpoint(out_dir, model, ema, optimizer, step, meta)
+                _save_checkpoint(world, out_dir, model, ema, optimizer, step, meta)
     bar.close()
-    ckpt = _write_checkpoint(out_dir, model, ema, optimizer, step, meta)
+    ckpt = _save_checkpoint(world, out_dir, model, ema, optimizer, step, meta)
+    ddp.teardown(owned)
     model.eval()
     if ema is not None:
         ema.eval()

@@ -25,6 +25,7 @@ from dmap.errors import ConfigError
 from dmap.isp.networks import ISPConfig
 from dmap.train.data import LABEL_VOCABULARY
 from dmap.train.diffusion import Objective, TrainConfig
+from dmap.train.distributed import Backend
 from dmap.train.image import ImageModel, ImageTrainSettings
 from dmap.train.isp import ISPTrainConfig
 from dmap.types import CATEGORIES
@@ -214,6 +215,9 @@ class TrainSettings:
         out_dir: run folder (default ``runs/<task>``) or, for ``bundle``, the bundle folder.
         threads: ``torch.set_num_threads`` (0 = torch's default).
         resume: continue from the checkpoint in ``out_dir``; ``false`` deletes it and starts afresh.
+        ddp_backend: the collective backend when ``torchrun`` starts several processes (``prior``,
+            ``back_normals``, ``mapping``; ``dmap.train.distributed``): ``auto`` (``nccl`` when the
+            task's device is CUDA, else ``gloo``), ``gloo`` or ``nccl``.
         data: the training data.
         isp: ``task=isp`` (steps, seed, progress bars, the model, ... of the ISP run).
         prior: ``task=prior`` (steps, seed, device -- ``auto`` trains on CUDA when there is one --,
@@ -228,6 +232,7 @@ class TrainSettings:
     out_dir: Optional[str] = None
     threads: int = 0
     resume: bool = True
+    ddp_backend: Backend = Backend.auto
     data: DataSettings = field(default_factory=DataSettings)
     isp: ISPTask = field(default_factory=ISPTask)
     prior: PriorTask = field(default_factory=PriorTask)

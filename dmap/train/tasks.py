@@ -20,11 +20,12 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from dmap.errors import ConfigError, InputError
+from dmap.train import distributed as ddp
 from dmap.train import runs
 from dmap.train.settings import Target, Task, TrainSettings, unet_config, validate
 
-__all__ = ["TASKS", "RESIDUAL_MARGIN", "run_task", "run_isp", "run_prior", "run_bundle", "check_device",
-           "isp_iou", "isp_rest_roughness"]
+__all__ = ["TASKS", "DDP_TASKS", "RESIDUAL_MARGIN", "run_task", "run_isp", "run_prior", "run_bundle",
+           "check_device", "task_device", "isp_iou", "isp_rest_roughness"]
 
 RESIDUAL_MARGIN = 1.5
 """Scale margin of a residual prior's normaliser: the samplers clip ``x0_hat`` to the normaliser's
@@ -44,6 +45,29 @@ def check_device(name: str, key: str = "prior.device") -> None:
         raise ConfigError(f"{key}={name!r} is not a torch device ({exc}); use auto, cpu or cuda") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"{key}={name} but CUDA is not available here; use {key}=auto or {key}=cpu")
+
+
+DDP_TASKS = (Task.prior, Task.back_normals, Task.mapping)
+"""The tasks that train data-parallel under ``torchrun`` (the ``train_diffusion`` loop)."""
+
+
+def task_device(s: TrainSettings) -> Any:
+    """The ``torch.device`` a task of :data:`DDP_TASKS` trains on (``auto``: CUDA when there is one).
+
+    Raises:
+        ConfigError: a task without a DDP loop, or a device torch does not know or have.
+    """
+    import torch
+
+    if s.task not in DDP_TASKS:
+        raise ConfigError(f"task={s.task.value} runs in one process; start it without torchrun "
+                          f"(data-parallel tasks: {', '.join(t.value for t in DDP_TASKS)})")
+    key = f"{s.task.value}.device"
+    name = getattr(s, s.task.value).device
+    check_device(name, key)
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
 
 
 # ------------------------------------------------------------------------------------- ISP
@@ -255,9 +279,10 @@ def run_prior(s: TrainSettings, out: Path, cfg_yaml: str) -> dict:
                "seconds": round(seconds, 2),
                "seconds_per_step": runs.seconds_per_step(logs, start, "time_s"),
                "device": str(next(result.model.parameters()).device)}
-    runs.write_metrics(out, metrics)
-    runs.log(f"dmap-train: prior step {result.step}, loss {metrics['loss_last_10_logs']}, "
-             f"{metrics['seconds_per_step']} s/step on {metrics['device']}")
+    if ddp.world().main:
+        runs.write_metrics(out, metrics)
+        runs.log(f"dmap-train: prior step {result.step}, loss {metrics['loss_last_10_logs']}, "
+                 f"{metrics['seconds_per_step']} s/step on {metrics['device']}")
     return metrics
 
 
@@ -310,7 +335,7 @@ def run_image_model(s: TrainSettings, out: Path, cfg_yaml: str) -> Any:
 
     m = getattr(s, s.task.value)
     result = train_image_model(s.data.root, out, m, resume=s.resume)
-    if cfg_yaml:
+    if cfg_yaml and ddp.world().main:
         (out / runs.CONFIG_FILE).write_text(cfg_yaml)
     return {"step": result.step, "checkpoint": str(result.checkpoint_dir)}
 
@@ -338,6 +363,10 @@ TASKS: dict[Task, Callable[[TrainSettings, Path, str], Any]] = {
 def run_task(s: TrainSettings, cfg_yaml: str = "") -> Any:
     """Validates the settings and runs their task (no Hydra needed).
 
+    Under ``torchrun`` (several processes) a task of :data:`DDP_TASKS` trains data-parallel
+    (``dmap.train.distributed``): the process group lives for the task, rank 0 prepares the run
+    folder while the other ranks wait, then every rank trains its slice of each batch.
+
     Args:
         s: the settings (``TrainSettings``, e.g. built in Python).
         cfg_yaml: the composed config, recorded in the run folder (``train_config.yaml``).
@@ -354,4 +383,15 @@ def run_task(s: TrainSettings, cfg_yaml: str = "") -> Any:
     if s.task == Task.prior:
         check_device(s.prior.device)
     set_threads(s.threads)
-    return TASKS[s.task](s, runs.default_out_dir(s), cfg_yaml)
+    if not ddp.launched():
+        return TASKS[s.task](s, runs.default_out_dir(s), cfg_yaml)
+    device = ddp.rank_device(task_device(s))
+    ddp.resolve_backend(s.ddp_backend, device)
+    with ddp.session(s.ddp_backend, device) as world:
+        if world.main:
+            runs.log(f"dmap-train: data-parallel over {world.size} processes ({ddp.backend_name()}, "
+                     f"{device.type}); batch_size is the global batch")
+        ddp.others_wait_for_main()
+        result = TASKS[s.task](s, runs.default_out_dir(s), cfg_yaml)
+        ddp.release_others()
+        return result
