@@ -39,13 +39,19 @@ class DISPConfig(DISPSettings):
             resolved to ``plugins/assets/weights/disp-v4`` by the assets plugin). Its UV resolution is
             the pipeline's.
         device: ``auto`` (CUDA if available), ``cpu`` or ``cuda``.
-        threads: torch CPU threads (0 = leave torch's setting).
+        threads: torch CPU threads (0 = leave torch's setting), and onnxruntime's intra-op threads
+            with ``denoiser=onnx``.
+        onnx_model: with ``denoiser=onnx``, the UV prior's ``.onnx`` file (a path or an asset URI)
+            meeting its contract (``docs/onnx.md``); empty: the bundle's prior, exported to ONNX on
+            first use into the ONNX cache of the image models (``$DMAP_CACHE_DIR/onnx``), checked for
+            parity with torch.
     """
 
     name: str = "disp"
     weights: str = DEFAULT_WEIGHTS
     device: Device = Device.auto
     threads: int = 0
+    onnx_model: str = ""
 
     def __post_init__(self) -> None:
         try:
@@ -63,7 +69,7 @@ def _make_disp(config: Any) -> Any:
 
     config = nested(DISPConfig, config)  # a DISPConfig, or a mapping (DictConfig) of its fields
     set_threads(config.threads)
-    return DISPPrior.load(config.weights, config, config.device.value)
+    return DISPPrior.load(config.weights, config, config.device.value, config.onnx_model, config.threads)
 
 
 @hookimpl

@@ -2,10 +2,13 @@
 
 Usage::
 
-    dmap-export                                          # the shipped image models, into their bundle
+    dmap-export                                          # every shipped network, into its bundle
     dmap-export image_models=runs/my-bundle out_dir=out/onnx tolerance=1e-4
+    dmap-export disp=builtin://weights/disp-v4 out_dir=out/onnx   # the UV prior and the ISP MLPs
 
-Writes ``<name>.onnx`` per network and ``export.json`` (stage, parity, sha256 per file). A
+Given no bundle it exports both shipped ones (the image models and the DISP bundle); given one,
+only that one. Writes ``<name>.onnx`` per network and ``export.json`` (stage, parity, sha256 per
+file). A
 configuration error is one line with exit code 2, a missing or damaged model file one line with exit
 code 1; a network whose ONNX output differs from torch by more than ``tolerance`` is not kept.
 See ``docs/onnx.md``.
@@ -44,10 +47,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
 
     def run() -> None:
-        from dmap.export.bundle import export_image_bundle
+        from dmap.export.bundle import export
 
-        s = _settings(argv)
-        export_image_bundle(s.image_models, s.out_dir or None, s.tolerance)
+        export(_settings(argv))
 
     run_guarded(run)
 

@@ -3,6 +3,8 @@
 The prior ``epsilon_theta`` is sampled (:func:`dmap.diffusion.sampling.sample`) under the manifold
 guidance of :class:`dmap.diffusion.guidance.DISPGuidance`, from noise or, not in the paper, from a
 starting guess noised part of the way (SDEdit), and the sample is decoded into ``U^`` in metres.
+The prior is any :class:`~dmap.diffusion.denoiser.Denoiser`: the torch network, or its ONNX form
+run by onnxruntime (``DISPSettings.denoiser``), which takes the Jacobian-free guidance only.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dmap.diffusion.denoiser import Denoiser, as_denoiser
 from dmap.diffusion.guidance import DISPGuidance
 from dmap.diffusion.layout import as_tensor, network_to_uv_layout
 from dmap.diffusion.normaliser import UVNormaliser
@@ -27,7 +30,7 @@ __all__ = ["complete_uv_map"]
 
 @torch.no_grad()
 def complete_uv_map(
-    model: nn.Module,
+    model: Denoiser | nn.Module,
     partial_uv: Any,
     partial_mask: Any,
     panel_mask: Any | None,
@@ -48,8 +51,10 @@ def complete_uv_map(
     ``strength``), ``settings.output_mask``, ``settings.keep_observed`` and ``settings.seed``.
 
     Args:
-        model: The trained prior ``epsilon_theta`` (a :class:`~dmap.diffusion.unet.DenoiserModel`
-            with ``in_channels = out_channels = 4`` and no conditions).
+        model: The trained prior ``epsilon_theta``: a :class:`~dmap.diffusion.denoiser.Denoiser`
+            (torch or onnxruntime) or a :class:`~dmap.diffusion.unet.DenoiserModel`, with
+            ``in_channels = out_channels = 4`` and no conditions. One that is not differentiable
+            (ONNX) needs ``guidance.mode=jacobian_free``.
         partial_uv: ``U~`` ``(2, 3, R, R)`` metres.
         partial_mask: ``M~`` ``(2, R, R)`` bool.
         panel_mask: ``M`` ``(2, R, R)`` bool from ISP, or ``None``.
@@ -80,18 +85,19 @@ def complete_uv_map(
     Raises:
         ValueError: a prior that is not a 4-channel unconditional model, an ``initial_uv`` given
             without its start (or missing for it), of the wrong shape or not finite inside ``M``.
+        ConfigError: exact guidance with a prior that is not differentiable.
     """
     sampler, start = settings.sampler, settings.start
     cat = category_index(category) if isinstance(category, str) else int(category)
     guidance = DISPGuidance(partial_uv, partial_mask, panel_mask, cat, normaliser, settings.guidance,
                             num_steps=sampler.num_steps, silhouette=silhouette, base=base, to_world=to_world)
-    cfg = getattr(model, "config", None)
-    if cfg is not None and (cfg.in_channels != 4 or cfg.cond_channels != 0):
+    model = as_denoiser(model)
+    if model.in_channels != 4 or model.cond_channels != 0:
         raise ValueError(f"complete_uv_map: the prior must take 4 channels and no conditions, got "
-                         f"in_channels={cfg.in_channels}, cond_channels={cfg.cond_channels}")
-    model_category = cat if cfg is None or cfg.num_class_embeds is not None else None
+                         f"in_channels={model.in_channels}, cond_channels={model.cond_channels}")
+    model_category = cat if model.num_categories is not None else None
     r = guidance.resolution
-    device = next(model.parameters()).device
+    device = model.device
     if (start.kind == Start.skinned_rest) != (initial_uv is not None):
         raise ValueError("complete_uv_map: initial_uv is given exactly when start.kind='skinned_rest'")
     observed_np = guidance.observed_cells.numpy()

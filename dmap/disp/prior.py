@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from dataclasses import replace
+
 from dmap._torch import torch_device
 from dmap.disp.bundle import DISPWeights, load_disp_weights
-from dmap.disp.settings import DISPSettings
+from dmap.disp.settings import DISPSettings, PriorBackend
 
-__all__ = ["DISPPrior"]
+__all__ = ["DISPPrior", "onnx_prior"]
 
 
 class DISPPrior:
@@ -37,15 +39,34 @@ class DISPPrior:
         self.device = device
 
     @classmethod
-    def load(cls, location: str, settings: DISPSettings, device: str = "auto") -> "DISPPrior":
+    def load(cls, location: str, settings: DISPSettings, device: str = "auto", onnx_model: str = "",
+             threads: int = 0) -> "DISPPrior":
         """Open, verify and load the bundle at ``location`` (a folder or an asset URI) onto ``device``.
 
+        With ``settings.denoiser=onnx`` the UV prior of the returned weights is an
+        :class:`~dmap.diffusion.denoiser.OnnxDenoiser` (onnxruntime, CPU) over ``onnx_model``, or,
+        when that is empty, over the bundle's prior exported on first use into the ONNX cache
+        (:func:`dmap.export.disp.cached_uv_prior`, checked for parity with torch); either file is
+        checked against the UV prior's contract at the bundle's resolution (``docs/onnx.md``).
+
+        Args:
+            location: the bundle.
+            settings: the method's settings.
+            device: where the torch networks run.
+            onnx_model: the UV prior's ``.onnx`` file (a path or an asset URI), for ``denoiser=onnx``.
+            threads: onnxruntime intra-op threads (0 = its default).
+
         Raises:
-            ModelFileError: no bundle there, or a damaged one (one line).
+            ModelFileError: no bundle there, or a damaged one; an ONNX file that is missing or does
+                not meet the contract (one line).
+            NumericalError: the export of the bundle's prior differs from torch.
             ConfigError: an unavailable device.
         """
         dev = torch_device(device)
-        return cls(load_disp_weights(location, dev), settings, dev)
+        weights = load_disp_weights(location, dev)
+        if settings.denoiser == PriorBackend.onnx:
+            weights = replace(weights, prior=onnx_prior(weights, onnx_model, threads))
+        return cls(weights, settings, dev)
 
     @property
     def uv_resolution(self) -> int:
@@ -87,3 +108,12 @@ class DISPPrior:
 
         return fit(self.weights, self.settings, observations.partial_uv, observations.category, observations.body,
                    observations.camera, observations.silhouettes).result
+
+
+def onnx_prior(weights: DISPWeights, onnx_model: str = "", threads: int = 0) -> Any:
+    """The UV prior of ``weights`` run by onnxruntime (see :meth:`DISPPrior.load`)."""
+    from dmap.export.disp import cached_uv_prior, load_uv_prior
+    from dmap.registry import resolve_asset
+
+    path = (resolve_asset(onnx_model) if "://" in onnx_model else onnx_model) or cached_uv_prior(weights)
+    return load_uv_prior(path, weights.resolution, weights.prior.config.num_class_embeds is not None, threads)

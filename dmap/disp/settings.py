@@ -13,10 +13,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from dmap._settings import Choice, as_choice, check_range, nested
-from dmap.diffusion.settings import GuidanceConfig, SamplerConfig
+from dmap.diffusion.settings import GuidanceConfig, GuidanceMode, SamplerConfig
+from dmap.errors import ConfigError
 from dmap.isp.settings import LatentFitConfig
 
-__all__ = ["Start", "StartConfig", "OutputMask", "CarvingConfig", "DISPSettings", "RestSource"]
+__all__ = ["Start", "StartConfig", "OutputMask", "CarvingConfig", "PriorBackend", "DISPSettings", "RestSource"]
 
 
 class Start(Choice):
@@ -109,6 +110,13 @@ class CarvingConfig:
         check_range("carving.rounds", self.rounds, 1)
 
 
+class PriorBackend(Choice):
+    """What runs the UV prior ``epsilon_theta``: torch, or onnxruntime on its ONNX form."""
+
+    torch = "torch"
+    onnx = "onnx"
+
+
 @dataclass
 class DISPSettings:
     """Every setting of the DISP fit (``dmap.disp.fit.fit``), by step of paper Sec. 4.3.1-2.
@@ -141,6 +149,11 @@ class DISPSettings:
             carving and the cut then take the *maximum* over the views (out as soon as a view that
             can see the point shows free space there) instead of the minimum.
         carving: steps 3b and 3c (not in the paper): silhouette carving and the silhouette cut.
+        denoiser: step 3: what runs the UV prior: ``torch`` (default) or ``onnx``, onnxruntime on the
+            bundle's prior exported to ONNX (``docs/onnx.md``; the ``disp`` plugin's ``onnx_model``
+            names another file). onnxruntime gives no Jacobian, so ``onnx`` needs
+            ``guidance.mode=jacobian_free`` (the default) and refuses ``exact`` in one line; the
+            latent fit and the meshing run the ISP in torch either way.
     """
 
     latent_fit: LatentFitConfig = field(default_factory=LatentFitConfig)
@@ -153,6 +166,7 @@ class DISPSettings:
     seed: int = 0
     free_space_occlusion: bool = True
     carving: CarvingConfig = field(default_factory=CarvingConfig)
+    denoiser: PriorBackend = PriorBackend.torch
 
     def __post_init__(self) -> None:
         self.latent_fit = nested(LatentFitConfig, self.latent_fit)
@@ -161,7 +175,11 @@ class DISPSettings:
         self.start = nested(StartConfig, self.start)
         self.carving = nested(CarvingConfig, self.carving)
         self.output_mask = as_choice(OutputMask, self.output_mask, "output_mask")
+        self.denoiser = as_choice(PriorBackend, self.denoiser, "denoiser")
         check_range("grid_resolution", self.grid_resolution, 4)
+        if self.denoiser == PriorBackend.onnx and self.guidance.mode == GuidanceMode.exact:
+            raise ConfigError("denoiser=onnx runs the UV prior in onnxruntime, which gives no Jacobian for "
+                              "guidance.mode=exact; use guidance.mode=jacobian_free or denoiser=torch")
 
 
 class RestSource(Choice):

@@ -1,9 +1,11 @@
 """Export every network of a weight bundle to ONNX, each with its parity against torch.
 
 An image-model bundle (``<bundle>/back_normals``, ``<bundle>/mapping``: checkpoint folders) gives
-``back_normals.onnx`` and ``mapping.onnx``. ``export.json`` beside them records, per file, the
-stage, the parity (max absolute difference torch vs onnxruntime on the same random inputs) and its
-sha256. A file whose parity is above the tolerance is removed and reported.
+``back_normals.onnx`` and ``mapping.onnx``; a DISP bundle gives ``uv_prior.onnx``,
+``isp_pattern.onnx`` and ``isp_atlas.onnx`` (:mod:`dmap.export.disp`). ``export.json`` beside them
+records, per file, the stage, the parity (max absolute difference torch vs onnxruntime on the same
+random inputs) and its sha256; an export into a folder that has one adds its entries to it. A file
+whose parity is above the tolerance is removed and reported.
 """
 
 from __future__ import annotations
@@ -24,14 +26,48 @@ class ExportSettings:
     """``dmap-export`` settings.
 
     Attributes:
-        image_models: an image-model bundle (asset URI or folder), or empty to skip.
-        out_dir: where the ONNX files go (default: beside the checkpoints, in the bundle folder).
+        image_models: an image-model bundle (asset URI or folder).
+        disp: a DISP bundle (asset URI or folder). With neither given, both shipped bundles
+            (:data:`SHIPPED`) are exported; with one given, only that one.
+        out_dir: where the ONNX files go (default: beside the checkpoints, in each bundle's folder).
         tolerance: largest accepted parity error.
     """
 
-    image_models: str = "builtin://weights/mapping-v1"
+    image_models: str = ""
+    disp: str = ""
     out_dir: str = ""
     tolerance: float = 1e-4
+
+
+SHIPPED = {"image_models": "builtin://weights/mapping-v1", "disp": "builtin://weights/disp-v4"}
+"""What ``dmap-export`` exports when it is given no bundle."""
+
+
+def write_record(out: Path, record: dict) -> Path:
+    """Write ``record`` into ``out/export.json``, keeping the entries of other files already there
+    whose file still exists."""
+    path = out / "export.json"
+    try:
+        old = json.loads(path.read_text()) if path.is_file() else {}
+    except ValueError:  # a damaged record is replaced
+        old = {}
+    kept = {k: v for k, v in old.items() if (out / k).is_file()} if isinstance(old, dict) else {}
+    path.write_text(json.dumps({**kept, **record}, indent=2))
+    return path
+
+
+def export(settings: ExportSettings, log: Callable[[str], None] = print) -> dict:
+    """Export the bundles ``settings`` names (or the shipped ones, see :class:`ExportSettings`).
+
+    Returns:
+        ``{"image_models": record, "disp": record}`` of the bundles exported (each record as
+        written to its ``export.json``).
+    """
+    from dmap.export.disp import export_disp_bundle
+
+    given = {k: getattr(settings, k) for k in SHIPPED if getattr(settings, k)} or SHIPPED
+    run = {"image_models": export_image_bundle, "disp": export_disp_bundle}
+    return {key: run[key](bundle, settings.out_dir or None, settings.tolerance, log) for key, bundle in given.items()}
 
 
 def export_image_bundle(bundle: str, out_dir: str | Path | None = None, tolerance: float = 1e-4,
@@ -68,5 +104,5 @@ def export_image_bundle(bundle: str, out_dir: str | Path | None = None, toleranc
         log(f"{path}: parity {err:.2e}")
     if not record:
         raise ModelFileError(f"{root} holds no image model (expected {', '.join(IMAGE_MODELS)} folders)")
-    (out / "export.json").write_text(json.dumps(record, indent=2))
+    write_record(out, record)
     return record

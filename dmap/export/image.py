@@ -2,7 +2,9 @@
 
 The graph meets :func:`dmap.mapping.onnx_network.image_model_contract`: a fixed image size (the
 network's ``sample_size``), a free batch, and dmap's metadata (``dmap.stage``, ``dmap.variant``,
-channel names) in the model's ``metadata_props``.
+channel names) in the model's ``metadata_props``. :func:`write_onnx` (the TorchScript exporter, opset
+17, atomic write) and :func:`keep_within` (a parity above the tolerance removes the file) serve the
+DISP networks' export too (:mod:`dmap.export.disp`).
 """
 
 from __future__ import annotations
@@ -48,6 +50,45 @@ def _example_inputs(cfg: Any, batch: int, seed: int) -> dict[str, torch.Tensor]:
     return feeds
 
 
+def write_onnx(module: nn.Module, feeds: dict[str, torch.Tensor], path: str | Path, outputs: tuple[str, ...],
+               props: dict[str, str], dynamic: dict[str, dict[int, str]] | None = None) -> Path:
+    """Trace ``module`` on ``feeds`` with the TorchScript exporter (opset 17) and write it atomically.
+
+    Every input and output gets a free first dimension ``B`` unless ``dynamic`` names the free
+    dimensions itself.
+
+    Args:
+        module: the wrapper whose ``forward`` takes ``feeds`` in order (eval mode, float32).
+        feeds: example inputs, input name -> tensor (their order is the graph's).
+        path: target ``.onnx`` file.
+        outputs: names of the outputs, in ``forward``'s order.
+        props: ``metadata_props`` (string key -> string value).
+        dynamic: the free dimensions of each input and output (``{name: {axis: label}}``).
+
+    Returns:
+        The file.
+    """
+    import onnx
+
+    names = list(feeds)
+    if dynamic is None:
+        dynamic = {n: {0: "B"} for n in (*names, *outputs)}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.onnx.partial")  # concurrent exports never share it
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice, tracer warnings
+        torch.onnx.export(module, tuple(feeds.values()), str(tmp), input_names=names, output_names=list(outputs),
+                          dynamo=False, opset_version=17, dynamic_axes=dynamic)
+    proto = onnx.load(str(tmp))
+    for k, v in props.items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(proto, str(tmp))
+    tmp.replace(path)
+    return path
+
+
 def export_image_network(model: Any, path: str | Path, stage: str, metadata: dict | None = None) -> Path:
     """Write ``model`` (a :class:`dmap.diffusion.unet.DenoiserModel`) as an ONNX file.
 
@@ -60,30 +101,12 @@ def export_image_network(model: Any, path: str | Path, stage: str, metadata: dic
     Returns:
         The file.
     """
-    import onnx
-
     cfg = model.config
     model = model.eval().float()
     wrapper = _Diffusion(model) if cfg.in_channels else _Regression(model)
-    feeds = _example_inputs(cfg, 1, 0)
-    names = list(feeds)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.onnx.partial")  # concurrent exports never share it
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-        torch.onnx.export(wrapper, tuple(feeds.values()), str(tmp), input_names=names, output_names=["out"],
-                          dynamo=False, opset_version=17,
-                          dynamic_axes={**{n: {0: "B"} for n in names}, "out": {0: "B"}})
-    proto = onnx.load(str(tmp))
     props = {"dmap.stage": stage, "dmap.variant": "diffusion" if cfg.in_channels else "regression",
              "dmap.unet": json.dumps(cfg.to_dict()), **{k: json.dumps(v) for k, v in (metadata or {}).items()}}
-    for k, v in props.items():
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = k, v
-    onnx.save(proto, str(tmp))
-    tmp.replace(path)
-    return path
+    return write_onnx(wrapper, _example_inputs(cfg, 1, 0), path, ("out",), props)
 
 
 def parity(model: Any, path: str | Path, batch: int = 2, seed: int = 1) -> float:
@@ -109,11 +132,19 @@ def export_checked(model: Any, path: str | Path, stage: str, metadata: dict | No
     Raises:
         NumericalError: the parity is above ``tolerance`` (the file is gone).
     """
+    path = export_image_network(model, path, stage, metadata)
+    return keep_within(path, parity(model, path), stage, tolerance)
+
+
+def keep_within(path: Path, err: float, stage: str, tolerance: float) -> float:
+    """``err`` (a parity) if it is at most ``tolerance``; else ``path`` is removed.
+
+    Raises:
+        NumericalError: ``err > tolerance`` (the file is gone).
+    """
     from dmap.errors import NumericalError
 
-    path = export_image_network(model, path, stage, metadata)
-    err = parity(model, path)
-    if err > tolerance:
+    if not err <= tolerance:  # NaN too
         path.unlink()
         raise NumericalError(f"{stage}: the ONNX export {path.name} differs from torch by {err:.2e} "
                              f"(> {tolerance}); the file was removed, use the torch option")
