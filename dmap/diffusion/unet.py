@@ -237,12 +237,19 @@ def save_denoiser(model: DenoiserModel, directory: str | Path,
     return directory
 
 
-def load_state_dict_checked(module: nn.Module, path: str | Path) -> None:
+INPUT_CONV = "unet.conv_in.weight"
+
+
+def load_state_dict_checked(module: nn.Module, path: str | Path, widen_input: bool = False) -> None:
     """Load safetensors weights into ``module``, requiring identical names and shapes.
 
     Args:
         module: Target module.
         path: A ``.safetensors`` file.
+        widen_input: accept an input convolution with fewer input channels than the module's and put
+            it on the module's last channels, zeros on the first: the weights of a regression model
+            (conditions only) start a diffusion model of the same network (``x_t`` first, then the
+            conditions), which then begins by ignoring ``x_t``.
 
     Raises:
         FileNotFoundError: The file does not exist.
@@ -255,6 +262,12 @@ def load_state_dict_checked(module: nn.Module, path: str | Path) -> None:
         raise FileNotFoundError(f"no weights file {path}")
     loaded = load_file(str(path))
     expected = module.state_dict()
+    if widen_input and INPUT_CONV in loaded and INPUT_CONV in expected:
+        have, want = loaded[INPUT_CONV], expected[INPUT_CONV]
+        if have.ndim == 4 and have.shape[1] < want.shape[1] and have.shape[0] == want.shape[0]:
+            wide = torch.zeros(want.shape, dtype=have.dtype)
+            wide[:, want.shape[1] - have.shape[1]:] = have
+            loaded[INPUT_CONV] = wide
     missing = sorted(set(expected) - set(loaded))
     unexpected = sorted(set(loaded) - set(expected))
     wrong = [f"{k}: file {tuple(loaded[k].shape)} vs model {tuple(expected[k].shape)}"

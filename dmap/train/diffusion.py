@@ -258,7 +258,9 @@ def train_diffusion(
             equal ``unet_config``); otherwise start afresh (an old log is overwritten).
         metadata: JSON-serialisable extras stored with the checkpoint (e.g. ``UVNormaliser.to_dict()``).
         init_weights: a ``.safetensors`` file of the same network whose weights (and EMA) start a
-            fresh run (ignored when resuming from a checkpoint); the optimiser starts afresh.
+            fresh run (ignored when resuming from a checkpoint); the optimiser starts afresh. The
+            weights of a regression model may start a diffusion model (its input convolution is
+            widened with zeros for ``x_t``).
 
     Returns:
         A :class:`TrainResult`.
@@ -313,7 +315,7 @@ def train_diffusion(
         if world.main and log_path.exists():
             log_path.unlink()
         if init_weights is not None:
-            load_state_dict_checked(model, init_weights)
+            load_state_dict_checked(model, init_weights, widen_input=True)
             if ema is not None:
                 ema.load_state_dict(model.state_dict())
 
