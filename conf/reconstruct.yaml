@@ -1,6 +1,12 @@
 # dmap-reconstruct: one image (or synthetic sample) in, garment + pattern + body out.
 # Every stage group's options are the registered plugins (run `dmap-plugins`); they are stored
 # in Hydra's ConfigStore from each plugin's config dataclass, so no YAML file is needed per option.
+# A YAML file in conf/<group>/ is a preset: a registered plugin with other settings.
+# The defaults are the paper's synthetic protocol with dmap's best measured settings: front normals,
+# body and mask from the sample (oracles until the photo front end lands), back normals and the
+# mapping from the shipped networks run by onnxruntime, the DISP prior started from the skinned ISP
+# garment (docs/results.md). experiment=ground_truth_mapping puts the oracles back for the
+# learned stages (the upper bound); garment_prior=disp is the paper's completion from noise.
 defaults:
   - paths: default
   - pipeline: default
@@ -8,9 +14,9 @@ defaults:
   - framer: identity
   - normal_estimator: oracle
   - body_estimator: oracle
-  - back_normal_model: oracle
-  - mapping_model: oracle
-  - garment_prior: disp
+  - back_normal_model: onnx
+  - mapping_model: onnx
+  - garment_prior: disp_from_skinned
   - body_refiner: none
   - garment_refiner: none
   - _self_

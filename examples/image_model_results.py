@@ -1,7 +1,7 @@
 """Accuracy of the image models (back normals, mapping) per category on a held-out split.
 
 Run ``python examples/image_model_results.py --split test [--back-normals DIR] [--mapping DIR]
-[--out docs/images/image_models_test.json]``. Each held-out drape is seen at its own view with
+[--steps N] [--out docs/images/image_models_test.json]``. Each held-out drape is seen at its own view with
 ground-truth N_F and body (the paper's synthetic protocol); the mapping model sees the back-normal
 model's N_B and back mask, as in the pipeline. Prints a Markdown table and writes the JSON.
 Weights default to the shipped bundle; the view cache is built on first use (``dmap-train``'s).
@@ -47,6 +47,8 @@ def main() -> None:
     p.add_argument("--back-normals", default="builtin://weights/mapping-v1/back_normals")
     p.add_argument("--mapping", default="builtin://weights/mapping-v1/mapping")
     p.add_argument("--cache-root", default=str(REPO / ".cache" / "views"))
+    p.add_argument("--steps", type=int, default=None,
+                   help="sampler steps of a diffusion model (default: dmap.mapping.settings.SamplingSettings')")
     p.add_argument("--title", default=None)
     p.add_argument("--out", default=None, help="JSON file for the per-view and per-category numbers")
     args = p.parse_args()
@@ -55,6 +57,7 @@ def main() -> None:
     from dmap.mapping.checkpoint import load_image_network
     from dmap.mapping.views import ViewDataset
     from dmap.mapping.evaluate import evaluate_views
+    from dmap.mapping.settings import MappingSettings, SamplingSettings
     from dmap.train.image import ImageTrainSettings, prepare_views
 
     s = ImageTrainSettings(cache_root=args.cache_root)
@@ -63,7 +66,8 @@ def main() -> None:
     back = load_image_network(args.back_normals, "back_normal_model", C.BACK_NORMAL_COND_CHANNELS,
                               C.BACK_NORMAL_TARGET_CHANNELS)
     mapping = load_image_network(args.mapping, "mapping_model", C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS)
-    result = evaluate_views(data, back, mapping)
+    sampling = SamplingSettings() if args.steps is None else SamplingSettings(num_steps=args.steps)
+    result = evaluate_views(data, back, mapping, MappingSettings(sampling=sampling), sampling)
     title = args.title or f"Image models on the {args.split} split ({args.back_normals}, {args.mapping})"
     print(table(result, title))
     if args.out:

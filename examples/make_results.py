@@ -28,7 +28,11 @@ NOTES_HEADING = "## Reading these numbers"  # from here on docs/results.md is wr
 NO_CARVING = ["garment_prior.carving.distance=0", "garment_prior.latent_fit.hinge_margin=0",  # before carving
               "garment_prior.carving.cut=0"]
 
-CONFIGS = [
+GROUND_TRUTH_MAPPING = ["back_normal_model=oracle", "mapping_model=oracle"]
+"""The ground-truth mapping protocol (``experiment=ground_truth_mapping``, spelled out so that a row
+can name its own experiment): every observation from the sample, the prior measured alone."""
+
+_GROUND_TRUTH_ROWS = [
     ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
     ("Completion baseline: nearest-neighbour fill of U~ in the true panel mask, front and back observed",
      ["garment_prior=nearest_fill"]),
@@ -55,19 +59,19 @@ CONFIGS = [
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start.kind=nearest_fill",
       "garment_prior.start.strength=0.3", "garment_prior.keep_observed=true"]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term (experiment=disp_from_skinned), front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned"]),
+     ["experiment=disp_from_skinned"]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start.kind=skinned_rest",
       "garment_prior.start.strength=0.05", "garment_prior.keep_observed=true",
       "garment_prior.guidance.silhouette_weight=2", "garment_prior.grid_resolution=128"]),
     ("Without occlusion by the body (garment_prior.free_space_occlusion=false): DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.free_space_occlusion=false"]),
+     ["experiment=disp_from_skinned", "garment_prior.free_space_occlusion=false"]),
     ("Without the silhouette cut (carving and hinge margin only): DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.carving.cut=0"]),
+     ["experiment=disp_from_skinned", "garment_prior.carving.cut=0"]),
     ("Without silhouette carving, cut and hinge margin: DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", *NO_CARVING]),
+     ["experiment=disp_from_skinned", *NO_CARVING]),
     ("Rest-mesh grid 64 (the default; disp_from_skinned sets 128), without carving, cut and margin: DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "garment_prior.grid_resolution=64", *NO_CARVING]),
+     ["experiment=disp_from_skinned", "garment_prior.grid_resolution=64", *NO_CARVING]),
     ("Rest-mesh grid 128: DISP prior (the paper's completion from noise), front and back observed",
      ["garment_prior=disp", "garment_prior.grid_resolution=128"]),
     ("U~ cells read by the local-plane rule (pipeline.uv_cell_rule=linear): nearest fill in the true panel mask, front and back observed",
@@ -75,8 +79,24 @@ CONFIGS = [
     ("U~ cells by the local-plane rule: nearest fill in the ISP-fitted pattern, front and back observed",
      ["garment_prior=nearest_fill", "garment_prior.rest_from=isp", "pipeline.uv_cell_rule=linear"]),
     ("U~ cells by the local-plane rule: DISP prior started from the skinned ISP rest garment, with the free-space term, without carving, cut and margin, front and back observed",
-     ["garment_prior=disp", "experiment=disp_from_skinned", "pipeline.uv_cell_rule=linear", *NO_CARVING]),
+     ["experiment=disp_from_skinned", "pipeline.uv_cell_rule=linear", *NO_CARVING]),
 ]
+
+LEARNED_ROWS = [
+    ("Learned mapping: DISP prior started from the skinned ISP rest garment (the defaults of dmap-reconstruct)", []),
+    ("Learned mapping: nearest-neighbour fill of U~ in the ISP-fitted pattern (baseline)",
+     ["garment_prior=nearest_fill", "garment_prior.rest_from=isp"]),
+    ("Learned mapping: ISP baseline, the ISP-fitted rest garment skinned to the body (experiment=isp_only)",
+     ["experiment=isp_only"]),
+    ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
+]
+"""Rows of the paper's synthetic protocol: ground-truth front normals and body, the shipped back-normal
+and mapping networks (the defaults)."""
+
+WHOLE_SPLIT = {LEARNED_ROWS[0][0], LEARNED_ROWS[1][0], LEARNED_ROWS[2][0]}
+"""The main rows: always on every garment of the split, whatever ``--per-category`` says."""
+
+CONFIGS = [(title, [*GROUND_TRUTH_MAPPING, *overrides]) for title, overrides in _GROUND_TRUTH_ROWS] + LEARNED_ROWS
 
 
 def main() -> None:
@@ -95,13 +115,20 @@ def main() -> None:
     kept = previous_sections(old)
     exe = str(Path(sys.executable).parent / "dmap-evaluate")
 
+    def command(title: str, overrides: list[str]) -> str:
+        n = f" --per-category {args.per_category}" if args.per_category and title not in WHOLE_SPLIT else ""
+        return f"`dmap-evaluate --data DATA --split {args.split}{n}" + (" -- " + " ".join(overrides) if overrides else "") + "`"
+
     def evaluate(row: tuple[str, list[str]]) -> str:
         title, overrides = row
         if args.only and not any(t in title for t in args.only) and title in kept:
-            return kept[title]
+            table = kept[title].rstrip("\n")
+            if table.endswith("`") and "\n`dmap-evaluate" in table:  # the command as the row is spelled today
+                table = table[:table.rindex("\n`dmap-evaluate")]
+            return table + "\n\n" + command(title, overrides) + "\n"
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [exe, "--data", args.data, "--split", args.split, "--out", tmp, "--title", title]
-            if args.per_category:
+            if args.per_category and title not in WHOLE_SPLIT:
                 cmd += ["--per-category", str(args.per_category)]
             env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
             run = subprocess.run(cmd + ["--", *overrides], capture_output=True, text=True, env=env)
@@ -110,9 +137,8 @@ def main() -> None:
                 print(f"skipped: {title}: {reason}", file=sys.stderr)
                 return f"### {title}\n\nSkipped: `{reason}`\n"
             md = (Path(tmp) / "results.md").read_text()
-        command = "dmap-evaluate --data DATA --split " + args.split + (" -- " + " ".join(overrides) if overrides else "")
         print(md, flush=True)
-        return md + f"\n`{command}`\n"
+        return md + "\n" + command(title, overrides) + "\n"
 
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # rows keep their order
         sections = list(pool.map(evaluate, CONFIGS))
@@ -126,11 +152,18 @@ compared with the other mesh's surface, symmetric mean of L2 distances, `dmap.me
 the point-to-point CD of many papers (nearest of the other mesh's 10k samples), whose sampling
 floor for two triangulations of the same surface is 0.3-0.5 cm on these garments; IoU:
 silhouette IoU of the rendered reconstruction against the rendered ground truth, in %; NC:
-normal consistency (mean |cos| between each sample's normal and the closest triangle's). The estimator
-stages (segmentation, normals, body, back normals, mapping) are ground-truth oracles in every row
-here, so these rows measure the garment prior and completion alone: the upper bound of the
-learned pipeline (issue targets: CD under 0.5 cm and IoU over 97% per category; with the back
-half removed, CD within 1.5 cm and better than nearest-neighbour filling).
+normal consistency (mean |cos| between each sample's normal and the closest triangle's).
+Segmentation, front normals and body are ground truth in every row (the paper's synthetic
+protocol). Rows without "Learned mapping" in the title read the back normals and the mapping from
+the sample too (`back_normal_model=oracle mapping_model=oracle`, the ground-truth mapping
+protocol): they measure the garment prior and completion alone, the upper bound of the learned
+pipeline (issue targets: CD under 0.5 cm and IoU over 97% per category; with the back half removed,
+CD within 1.5 cm and better than nearest-neighbour filling). The "Learned mapping" rows run the
+shipped back-normal and mapping networks (the defaults of `dmap-reconstruct`); the main ones
+(the default prior and the two baselines) are always on every garment of the split.
+The paper's Table 1 "Ours" (its own data, not dmap's; it does not say which CD it uses, so hold it
+against CD pts, the conservative reading): skirt 1.21 / 95.32 / 0.83, trousers 0.74 / 94.00 / 0.88,
+shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
 """
     if args.only:
         header += (f"The last run (`--only` {', '.join(repr(t) for t in args.only)}) re-evaluated the rows "

@@ -55,18 +55,20 @@ def test_every_experiment_composes_and_builds(experiment):
     _build(cfg)
 
 
-REPEATS_ALLOWED = {"no_refine": {"body_refiner", "garment_refiner"}}
+REPEATS_ALLOWED = {"no_refine": {"body_refiner", "garment_refiner"}, "disp_from_skinned": {"garment_prior"}}
 """Stage selections an overlay may repeat from the defaults: the no-refinement ablation names its
-pass-through refiners so that it stays the ablation whatever the defaults select."""
+pass-through refiners, and disp_from_skinned its prior preset, so that each stays what its name says
+whatever the defaults select."""
 
 
 def test_experiments_hold_only_differences(repo):
     # an overlay repeats nothing of the primary config: no stage selection equal to the default
     base = compose("reconstruct", [], REGISTRY)
+    chosen = base.hydra.runtime.choices  # the option of each group, a preset's name included
     for experiment in EXPERIMENTS:
         text = (repo / "conf" / "experiment" / f"{experiment}.yaml").read_text()
         assert text.startswith("# @package _global_")
-        repeated = {stage for stage in STAGES if f"override /{stage}: {base[stage].name}\n" in text}
+        repeated = {stage for stage in STAGES if f"override /{stage}: {chosen[stage]}\n" in text}
         assert repeated <= REPEATS_ALLOWED.get(experiment, set()), (experiment, repeated)
 
 
@@ -76,7 +78,24 @@ def test_no_refine_is_the_ablation_without_refinement():
 
 
 def test_expected_experiments_exist():
-    assert {"full", "no_refine", "front_normal_only"} <= set(EXPERIMENTS)
+    assert {"full", "no_refine", "front_normal_only", "ground_truth_mapping"} <= set(EXPERIMENTS)
+
+
+def test_a_preset_is_its_plugin_with_other_settings():
+    from dmap.cli.config import presets
+
+    assert "disp_from_skinned" in presets("garment_prior")
+    preset = compose("reconstruct", ["garment_prior=disp_from_skinned"], REGISTRY).garment_prior
+    plain = compose("reconstruct", ["garment_prior=disp"], REGISTRY).garment_prior
+    assert preset.name == plain.name == "disp"
+    assert (preset.start.kind, plain.start.kind) == ("skinned_rest", "noise")
+    # the preset is the default; the ground-truth protocol swaps only the learned stages
+    base = compose("reconstruct", [], REGISTRY)
+    assert base.garment_prior == preset and base.mapping_model.name == base.back_normal_model.name == "onnx"
+    gt = compose("reconstruct", ["experiment=ground_truth_mapping"], REGISTRY)
+    assert gt.mapping_model.name == gt.back_normal_model.name == "oracle" and gt.garment_prior == preset
+    with pytest.raises(ConfigError, match="presets: disp_from_skinned"):
+        compose("reconstruct", ["garment_prior=disp_from_noise"], REGISTRY)
 
 
 @pytest.mark.parametrize("override,needle", [

@@ -19,27 +19,30 @@ from dmap.types import GarmentEstimate, GarmentMeshData, PosedGarment
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 
 PINNED_EXAMPLE_METRICS = {
-    # the main command's result on the shipped example with the shipped weights (disp-v4),
-    # measured on the 2-core CPU machine with torch 2.13.0
-    "chamfer_cm": 0.7984615064098619,
-    "chamfer_points_cm": 1.0217102024099023,
-    "iou": 0.9566182749786507,
-    "normal_consistency": 0.8502254726391401,
+    # the main command's result on the shipped example with the shipped weights (image models
+    # mapping-v1 and the UV prior of disp-v4 run by onnxruntime, DISP started from the skinned ISP
+    # garment), measured on the 2-core CPU machine with torch 2.13.0 and onnxruntime 1.32
+    "chamfer_cm": 0.9784304274716747,
+    "chamfer_points_cm": 1.1992354086801504,
+    "iou": 0.9912219101123596,
+    "normal_consistency": 0.8957584723892724,
 }
 
 
 def test_main_job_reconstructs_the_shipped_example(tmp_path, cli_env):
     out = tmp_path / "example"
     run = subprocess.run([script("dmap-reconstruct"), f"output_dir={out}", f"hydra.run.dir={tmp_path / 'run'}"],
-                         env=cli_env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+                         env=cli_env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     names = sorted(p.name for p in out.iterdir())
     assert names == ["body.ply", "config.yaml", "garment.obj", "garment_rest.obj", "maps.npz", "summary.json"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["category"] == "skirt"
-    # the estimators are oracles, the garment comes from the shipped DISP prior (docs/results.md has
-    # the test split). The metrics are pinned: a refactoring that changes a result fails here.
-    assert "name: disp" in (out / "config.yaml").read_text()
+    # front normals and body from the sample, back normals and mapping from the shipped networks
+    # (ONNX, exported into the cache on first use), the garment from the shipped DISP prior
+    # (docs/results.md has the test split). The metrics are pinned: a change of a result fails here.
+    config = (out / "config.yaml").read_text()
+    assert "name: disp" in config and config.count("name: onnx") == 2 and "denoiser: onnx" in config and "kind: skinned_rest" in config
     assert summary["metrics"] == pytest.approx(PINNED_EXAMPLE_METRICS, abs=1e-5), summary["metrics"]
     obj = (out / "garment.obj").read_text().splitlines()
     assert sum(line.startswith("v ") for line in obj) == summary["num_vertices"]

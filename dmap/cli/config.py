@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from typing import Any, Sequence
 
-from dmap.errors import ConfigError
+from dmap.errors import ConfigError, UnknownComponentError
 from dmap.registry import STAGES, ComponentRegistry, default_registry
 
 CONFIG_MODULE = "dmap_conf"
@@ -38,11 +38,22 @@ def store_configs(registry: ComponentRegistry | None = None) -> ComponentRegistr
     return registry
 
 
+def presets(stage: str) -> list[str]:
+    """Names of the YAML presets of ``stage`` in the config package (``conf/<stage>/<name>.yaml``):
+    a registered component with other settings, e.g. ``garment_prior=disp_from_skinned``."""
+    from importlib.resources import files
+
+    folder = files(CONFIG_MODULE) / stage
+    if not folder.is_dir():
+        return []
+    return sorted(f.name[:-5] for f in folder.iterdir() if f.name.endswith(".yaml"))
+
+
 _STAGE_OVERRIDE = re.compile(r"^(?:\+|~)?(?P<key>[A-Za-z_][\w]*)=(?P<value>[^=]*)$")
 
 
 def check_overrides(overrides: Sequence[str], registry: ComponentRegistry) -> None:
-    """Reject ``<stage>=<name>`` overrides that name no registered component.
+    """Reject ``<stage>=<name>`` overrides that name no registered component and no preset.
 
     Hydra would say so too, but in several lines; this names the known options in one.
     """
@@ -53,7 +64,16 @@ def check_overrides(overrides: Sequence[str], registry: ComponentRegistry) -> No
         value = m.group("value")
         if any(ch in value for ch in ",()[]*") or value in ("null", ""):
             continue  # sweeps and deletions are left to Hydra
-        registry.get(m.group("key"), value)
+        if value in presets(m.group("key")):
+            continue
+        try:
+            registry.get(m.group("key"), value)
+        except UnknownComponentError as exc:
+            extra = presets(m.group("key"))
+            if not extra:
+                raise
+            raise UnknownComponentError(str(exc).replace(" (run dmap-plugins",
+                                                         f"; presets: {', '.join(extra)} (run dmap-plugins")) from None
 
 
 def compose(config_name: str, overrides: Sequence[str] = (), registry: ComponentRegistry | None = None) -> Any:
