@@ -1,0 +1,116 @@
+"""Before/after numbers of the garment refiner on validation garments (``docs/refinement.md``).
+
+Two steps, so the slow prior runs once::
+
+    python -m dmap.refine.measure priors  OUT [--per-category 3]   # the DISP prior's garments, cached
+    python -m dmap.refine.measure refine  OUT [KEY=VALUE ...]      # refine each, score before and after
+
+The prior is the ground-truth-mapping protocol with the default garment prior
+(``experiment=ground_truth_mapping``: every observation from the sample, the garment from
+``garment_prior=disp_from_skinned``); ``KEY=VALUE`` overrides a refiner setting
+(``ndf.iterations=100``). Scores are :func:`dmap.evaluate.score`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["cache_priors", "refine_cached", "main"]
+
+
+def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, split: str = "val") -> list[Path]:
+    """Run the prior on the first ``per_category`` garments of each category and pickle the results.
+
+    Returns:
+        The pickled files, ``OUT/<category>_<index>.pkl`` (observations, prior garment, seconds).
+    """
+    from dmap.cli.config import compose
+    from dmap.io import load_context
+    from dmap.pipeline import Pipeline
+    from dmap.train.data import select_samples
+
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = compose("reconstruct", ["experiment=ground_truth_mapping"])
+    pipeline = Pipeline.from_config(cfg)
+    samples = select_samples(data, split=split)
+    taken: dict[str, int] = {}
+    written = []
+    for category, index, name, _ in samples.items:
+        if taken.get(category, 0) >= per_category:
+            continue
+        taken[category] = taken.get(category, 0) + 1
+        path = out / f"{category}_{index:06d}.pkl"
+        if path.exists():
+            written.append(path)
+            continue
+        sample_path = Path(data) / category / name
+        ctx = load_context(sample_path)
+        start = time.perf_counter()
+        result = pipeline.run(ctx)
+        record = {"sample": str(sample_path), "observations": result.observations, "prior": result.prior,
+                  "prior_seconds": time.perf_counter() - start}
+        path.write_bytes(pickle.dumps(record))
+        print(f"{path.name}: prior in {record['prior_seconds']:.1f} s", flush=True)
+        written.append(path)
+    return written
+
+
+def refine_cached(out: Path, overrides: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """Refine every cached prior garment of ``out`` and score it before and after.
+
+    Returns:
+        One row per garment: ``category``, ``sample``, ``before`` and ``after`` (``score``),
+        ``seconds`` of the refinement; also written to ``OUT/refine.json``.
+    """
+    from dmap._settings import parse_value  # noqa: F401  (overrides are parsed by the settings)
+    from dmap.evaluate import score
+    from dmap.io import load_context
+    from dmap.refine.garment import refine_garment
+    from dmap.refine.settings import GarmentRefinerSettings, with_overrides
+
+    settings = with_overrides(GarmentRefinerSettings(), overrides)
+    rows = []
+    for path in sorted(out.glob("*.pkl")):
+        record = pickle.loads(path.read_bytes())
+        ctx = load_context(record["sample"])
+        start = time.perf_counter()
+        refined = refine_garment(record["prior"], record["observations"], settings)
+        seconds = time.perf_counter() - start
+        row = {"category": record["observations"].category, "sample": record["sample"],
+               "before": score(record["prior"].posed.mesh, ctx.ground_truth),
+               "after": score(refined.posed.mesh, ctx.ground_truth), "seconds": seconds,
+               "diagnostics": {k: v for k, v in refined.diagnostics.items() if k != "history"}}
+        rows.append(row)
+        b, a = row["before"], row["after"]
+        print(f"{path.stem}: CD {b['chamfer_cm']:.3f} -> {a['chamfer_cm']:.3f} cm, IoU {b['iou']:.4f} -> "
+              f"{a['iou']:.4f}, NC {b['normal_consistency']:.4f} -> {a['normal_consistency']:.4f}, "
+              f"{seconds:.1f} s", flush=True)
+    (out / "refine.json").write_text(json.dumps(rows, indent=1, default=str))
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("step", choices=("priors", "refine"))
+    parser.add_argument("out", type=Path)
+    parser.add_argument("overrides", nargs="*")
+    parser.add_argument("--per-category", type=int, default=3)
+    parser.add_argument("--data", default="data/synth")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    if args.step == "priors":
+        cache_priors(args.out, args.data, args.per_category)
+    else:
+        refine_cached(args.out, args.overrides)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,149 @@
+"""Settings of the garment refinement (paper Sec. 4.3.3), importable without torch.
+
+:class:`GarmentRefinerSettings` is every setting of the method: the two phases (``ndf``: the neural
+displacement field, Eq. nn; ``vertices``: the free vertices), each switchable with its iterations
+and learning rate, the weights of the terms of Eq. (postrefine) (``weights``) and how often
+visibility is recomputed. The ``displacement_field`` garment refiner's config extends it, so its
+override paths are these field paths (``garment_refiner.ndf.iterations=100``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from dmap._settings import check_range, nested
+
+__all__ = ["LossWeights", "FieldConfig", "VertexConfig", "GarmentRefinerSettings"]
+
+
+@dataclass
+class LossWeights:
+    """Weights of the terms of Eq. (postrefine); 0 switches a term off.
+
+    The image terms are means over the points they see, in centimetres (squared) so that a
+    weight of 1 makes a 1 cm misfit cost 1; the physics terms are the energies of
+    ``dmap.physics`` in joules against G_rest's flat pattern.
+
+    Attributes:
+        mask: L_mask, outside part: every vertex projecting outside the garment mask of a view is
+            pulled back by its distance to the mask (``dmap.geometry.silhouette.SilhouetteDistance``,
+            not where the body hides it), squared, in cm^2.
+        coverage: L_mask, inside part: every garment pixel that no face of the garment covers pulls
+            its nearest projected vertex (cm^2 of image distance).
+        depth: L_depth: visible vertices against the garment depth D^g at their pixel (cm^2).
+        normal: L_normal: ``1 - cos`` between a visible vertex's normal and N_F / N_B at its pixel.
+        uv: L_uv in the image: a visible vertex's own panel coordinates against C = (u, v, side) at
+            its pixel, in centimetres of fabric (UV units times the category's scale), squared.
+        uv_map: L_uv as Eq. (luv) writes it: the UV map of G read at the observed cells of M~
+            against U~ (cm^2).
+        strain, bending, gravity, collision: L_phys (Eq. lphys), joules: St. Venant-Kirchhoff
+            membrane strain and bending against the flat pattern of G_rest, gravitational potential,
+            the cubic penalty of the body's collision margin.
+    """
+
+    mask: float = 1.0
+    coverage: float = 0.5
+    depth: float = 1.0
+    normal: float = 1.0
+    uv: float = 1.0
+    uv_map: float = 1.0
+    strain: float = 50.0
+    bending: float = 50.0
+    gravity: float = 1.0
+    collision: float = 50.0
+
+    def __post_init__(self) -> None:
+        for key, value in vars(self).items():
+            check_range(f"weights.{key}", value, 0.0)
+
+
+@dataclass
+class FieldConfig:
+    """The first phase: a neural displacement field ``Delta V = f_phi(V, V_rest)`` (Eq. nn).
+
+    Attributes:
+        enabled: run this phase (``false``: the vertex-only ablation, Fig. 8e).
+        iterations: Adam steps on the field's parameters phi.
+        lr: Adam's learning rate.
+        hidden: width of the MLP's hidden layers.
+        layers: number of hidden layers.
+        frequencies: octaves of the sinusoidal encoding of V and V_rest (0: the coordinates alone);
+            the lowest has a period of 2 m, so a few octaves stay smooth at garment scale.
+        scale: metres of displacement per unit of the MLP's output (its last layer starts at 0, so
+            the field starts as the identity).
+    """
+
+    enabled: bool = True
+    iterations: int = 150
+    lr: float = 2e-3
+    hidden: int = 128
+    layers: int = 3
+    frequencies: int = 4
+    scale: float = 0.05
+
+    def __post_init__(self) -> None:
+        check_range("ndf.iterations", self.iterations, 0)
+        check_range("ndf.lr", self.lr, 0.0, low_open=True)
+        check_range("ndf.hidden", self.hidden, 1)
+        check_range("ndf.layers", self.layers, 1)
+        check_range("ndf.frequencies", self.frequencies, 0, 12)
+        check_range("ndf.scale", self.scale, 0.0, low_open=True)
+
+
+@dataclass
+class VertexConfig:
+    """The second phase: the vertex positions themselves (fine detail the field smooths away).
+
+    Attributes:
+        enabled: run this phase (``false``: the field-only ablation, Fig. 8d).
+        iterations: Adam steps on the vertex offsets.
+        lr: Adam's learning rate, metres per step.
+    """
+
+    enabled: bool = True
+    iterations: int = 100
+    lr: float = 2e-4
+
+    def __post_init__(self) -> None:
+        check_range("vertices.iterations", self.iterations, 0)
+        check_range("vertices.lr", self.lr, 0.0, low_open=True)
+
+
+@dataclass
+class GarmentRefinerSettings:
+    """Every setting of the garment refinement (paper Sec. 4.3.3).
+
+    Attributes:
+        ndf: the displacement-field phase (:class:`FieldConfig`).
+        vertices: the free-vertex phase (:class:`VertexConfig`).
+        weights: the terms of Eq. (postrefine) (:class:`LossWeights`), the same in both phases.
+        visibility_every: iterations between two visibility updates (the ray caster finds which
+            vertices each view sees and which garment pixels no face covers).
+        visibility_tolerance: metres a vertex may lie behind the first surface on its ray (the
+            garment or the body) and still count as seen.
+        sliver_angle: degrees; faces of G_rest's pattern with a smaller angle get no strain term
+            (their near-singular rest shape makes its gradient explode).
+        max_step: metres; a phase whose vertices move further than this from the prior's garment
+            in one iteration, or produce NaN, stops with ``NumericalError``.
+        progress: show a progress bar per phase.
+        seed: seed of the field's initial weights.
+    """
+
+    ndf: FieldConfig = field(default_factory=FieldConfig)
+    vertices: VertexConfig = field(default_factory=VertexConfig)
+    weights: LossWeights = field(default_factory=LossWeights)
+    visibility_every: int = 10
+    visibility_tolerance: float = 0.01
+    sliver_angle: float = 2.0
+    max_step: float = 0.05
+    progress: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.ndf = nested(FieldConfig, self.ndf)
+        self.vertices = nested(VertexConfig, self.vertices)
+        self.weights = nested(LossWeights, self.weights)
+        check_range("visibility_every", self.visibility_every, 1)
+        check_range("visibility_tolerance", self.visibility_tolerance, 0.0)
+        check_range("sliver_angle", self.sliver_angle, 0.0, 30.0)
+        check_range("max_step", self.max_step, 0.0, low_open=True)
