@@ -35,19 +35,24 @@ IMAGE_TERMS = ("mask", "coverage", "depth", "normal", "uv", "uv_map")
 PHYSICS_TERMS = ("strain", "bending", "gravity", "collision")
 
 
-def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0,
-                       material: Material | None = None) -> tuple[RestState, RestState]:
-    """The rest state of a garment's flat pattern, and the same without its sliver faces.
+def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: np.ndarray | None = None,
+                       trust: float = 0.0, material: Material | None = None) -> tuple[RestState, RestState]:
+    """The rest state of a garment's flat pattern, and the one of the strain term.
 
     Args:
         mesh: the rest garment G_rest (its pattern gives the rest shape: ``panel_uv`` times the
             category's scale, ``dmap.synth.patterns.CATEGORY_SCALE``).
         sliver_angle: degrees; faces whose smallest pattern angle is below it are left out of the
-            second state (the one the strain term uses).
+            strain term.
+        posed: ``(V, 3)`` the garment the refinement starts from, with ``trust``: a face that it
+            stretches or compresses by more than ``trust`` (an edge ``|l / l_rest - 1|``) keeps its
+            triangle on ``posed`` as its rest shape in the strain term (the pattern does not
+            describe it); ``None`` or ``trust <= 0``: every face keeps its pattern triangle.
+        trust: see ``posed``.
         material: the fabric (SNUG's by default).
 
     Returns:
-        ``(rest, strain_rest)``: every face, and the faces of the strain term.
+        ``(rest, strain_rest)``: the pattern's rest state (every face), and the strain term's.
     """
     from dmap.synth.patterns import CATEGORY_SCALE
 
@@ -61,8 +66,18 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0,
         cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
         angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
     keep = torch.as_tensor(np.min(angles, 0) >= sliver_angle)
-    strain_rest = dataclasses.replace(rest, faces=rest.faces[keep], rest_inv=rest.rest_inv[keep],
-                                      face_area=rest.face_area[keep])
+    rest_inv, face_area = rest.rest_inv.clone(), rest.face_area.clone()
+    if posed is not None and trust > 0:
+        welded = np.asarray(mesh.mesh_faces, np.int64)
+        pattern_length = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)
+        corners = np.asarray(posed, np.float64)[welded]
+        posed_length = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)
+        untrusted = np.abs(posed_length / np.maximum(pattern_length, 1e-12) - 1.0).max(1) > trust
+        if untrusted.any():
+            own = RestState.from_mesh(posed, welded[untrusted], material, rest_angle="flat")
+            rest_inv[torch.as_tensor(untrusted)] = own.rest_inv.to(rest_inv)
+            face_area[torch.as_tensor(untrusted)] = own.face_area.to(face_area)
+    strain_rest = dataclasses.replace(rest, faces=rest.faces[keep], rest_inv=rest_inv[keep], face_area=face_area[keep])
     return rest, strain_rest
 
 
@@ -73,7 +88,8 @@ class _Objective:
         mesh = garment.posed.mesh
         self.weights = settings.weights
         self.images = ImageLosses(observations, mesh, settings.visibility_tolerance)
-        rest, self.strain_rest = pattern_rest_state(garment.rest.mesh, settings.sliver_angle)
+        rest, self.strain_rest = pattern_rest_state(garment.rest.mesh, settings.sliver_angle, mesh.vertices,
+                                                      settings.strain_trust)
         self.material = Material()
         w = settings.weights
         body = observations.body

@@ -13,13 +13,15 @@ Terms (:class:`dmap.refine.settings.LossWeights` has their weights):
 - ``coverage``: every garment pixel whose ray misses the garment pulls its nearest projected
   vertex, the squared image distance (the soft silhouette's other half);
 - ``depth``, ``normal``: a visible vertex against D^g and N at its pixel (bilinear, where all four
-  neighbouring pixels are garment pixels), ``normal`` as ``1 - cos`` of its vertex normal;
+  neighbouring pixels are garment pixels; depth only where N faces the camera), ``normal`` as
+  ``1 - cos`` of its vertex normal;
 - ``uv``: a visible vertex's own panel coordinates against C = (u, v) at its pixel where C's side
   is its panel's; its gradient moves the projection along the image gradient of C;
 - ``uv_map``: Eq. (luv), the UV map of G read at the centres of the observed cells of M~ against
   U~: each observed centre's face and barycentric weights in G's pattern are found once.
 
-Geometric residuals are in centimetres and squared (a 1 cm misfit costs 1).
+Geometric residuals are in centimetres and squared (a 1 cm misfit costs 1); depth and UV through a
+robust penalty that is flat beyond a centimetre or two.
 """
 
 from __future__ import annotations
@@ -43,6 +45,16 @@ CM = 100.0
 _DEPTH_OUTLIER_CM = 5.0
 """A vertex further than this from D^g at its pixel sees another layer there (no depth term)."""
 
+_DEPTH_SCALE_CM = 1.0
+_UV_SCALE_CM = 2.0
+"""Scales ``c`` of the robust (Cauchy) penalty ``c^2 log(1 + r^2 / c^2)`` of the depth and UV
+residuals: quadratic below ``c``, flat beyond, so that the pixels where a bilinear sample blends
+two layers or two parts of a panel (a few percent, up to 20 cm of fabric) do not steer the fit."""
+
+_MIN_FACING = 0.3
+"""The depth term skips pixels whose normal N is more oblique than this (``n_z``): there a fraction of
+a pixel is centimetres of depth, and bilinear D^g is no measurement of the vertex's."""
+
 
 def _rays_through(camera: Any, pixels: np.ndarray, view: str) -> tuple[np.ndarray, np.ndarray]:
     """Rays of ``view`` through continuous ``pixels (N, 2)``: origins on the view plane, unit directions."""
@@ -50,6 +62,11 @@ def _rays_through(camera: Any, pixels: np.ndarray, view: str) -> tuple[np.ndarra
     ahead = np.asarray(camera.unproject(pixels, np.ones(len(pixels)), view), np.float64)
     directions = ahead - origins
     return origins, directions / np.linalg.norm(directions, axis=1, keepdims=True)
+
+
+def _robust(squared: torch.Tensor, scale: float) -> torch.Tensor:
+    """Cauchy penalty ``c^2 log(1 + r^2 / c^2)`` of squared residuals (``r^2`` for small ``r``)."""
+    return scale * scale * torch.log1p(squared / (scale * scale))
 
 
 def _sample(image: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
@@ -238,9 +255,10 @@ class ImageLosses:
                 sampled = _sample(image, p.detach())  # (8, N)
                 valid = sampled[0] > 0.999  # all four neighbouring pixels are garment pixels
                 residual = (depth[seen] - sampled[1]) * CM
-                valid_depth = valid & (residual.detach().abs() < _DEPTH_OUTLIER_CM)
+                facing = sampled[4] > _MIN_FACING if self.has_normals[view] else valid
+                valid_depth = valid & facing & (residual.detach().abs() < _DEPTH_OUTLIER_CM)
                 if valid_depth.any():
-                    terms["depth"] = terms["depth"] + (residual[valid_depth] ** 2).mean() / len(self.views)
+                    terms["depth"] = terms["depth"] + _robust(residual[valid_depth] ** 2, _DEPTH_SCALE_CM).mean() / len(self.views)
                 if self.has_normals[view] and valid.any():
                     n = self.camera.to_camera_normals(normals[seen], view)
                     n = n * torch.where(n[:, 2:].detach() < 0, -1.0, 1.0)  # the inside of the garment faces it
@@ -256,7 +274,7 @@ class ImageLosses:
                 valid = (sampled[0].detach() > 0.999) & (sampled[3].detach() * sign > 0.999)
                 if valid.any():
                     diff = (sampled[1:3].T - own)[valid] * self.fabric_cm
-                    terms["uv"] = terms["uv"] + (diff * diff).sum(-1).mean() / len(self.views)
+                    terms["uv"] = terms["uv"] + _robust((diff * diff).sum(-1), _UV_SCALE_CM).mean() / len(self.views)
             if view in self.uncovered:
                 centres, nearest = self.uncovered[view]
                 gap = (pix[nearest] - centres) * (self.camera.metres_per_pixel(depth[nearest]) * CM)[:, None]

@@ -67,13 +67,12 @@ def refine_cached(out: Path, overrides: Sequence[str] = ()) -> list[dict[str, An
         One row per garment: ``category``, ``sample``, ``before`` and ``after`` (``score``),
         ``seconds`` of the refinement; also written to ``OUT/refine.json``.
     """
-    from dmap._settings import parse_value  # noqa: F401  (overrides are parsed by the settings)
-    from dmap.evaluate import score
+    from dmap.evaluate import apply_settings, score
     from dmap.io import load_context
     from dmap.refine.garment import refine_garment
-    from dmap.refine.settings import GarmentRefinerSettings, with_overrides
+    from dmap.refine.settings import GarmentRefinerSettings
 
-    settings = with_overrides(GarmentRefinerSettings(), overrides)
+    settings = apply_settings(GarmentRefinerSettings(), overrides)
     rows = []
     for path in sorted(out.glob("*.pkl")):
         record = pickle.loads(path.read_bytes())

@@ -45,10 +45,10 @@ class LossWeights:
     coverage: float = 0.5
     depth: float = 1.0
     normal: float = 1.0
-    uv: float = 1.0
+    uv: float = 0.3
     uv_map: float = 1.0
-    strain: float = 50.0
-    bending: float = 50.0
+    strain: float = 5.0
+    bending: float = 5.0
     gravity: float = 1.0
     collision: float = 50.0
 
@@ -74,7 +74,7 @@ class FieldConfig:
     """
 
     enabled: bool = True
-    iterations: int = 150
+    iterations: int = 60
     lr: float = 2e-3
     hidden: int = 128
     layers: int = 3
@@ -101,7 +101,7 @@ class VertexConfig:
     """
 
     enabled: bool = True
-    iterations: int = 100
+    iterations: int = 40
     lr: float = 2e-4
 
     def __post_init__(self) -> None:
@@ -123,6 +123,10 @@ class GarmentRefinerSettings:
             garment or the body) and still count as seen.
         sliver_angle: degrees; faces of G_rest's pattern with a smaller angle get no strain term
             (their near-singular rest shape makes its gradient explode).
+        strain_trust: a face of G_rest's pattern that the prior's garment stretches or compresses by
+            more than this (an edge, ``|l / l_rest - 1|``) gets the prior's triangle as its rest shape
+            in the strain term instead (a fitted pattern does not describe every face of the garment
+            fitted to U~; 0: always the pattern, as the paper).
         max_step: metres; a phase whose vertices move further than this from the prior's garment
             in one iteration, or produce NaN, stops with ``NumericalError``.
         progress: show a progress bar per phase.
@@ -135,6 +139,7 @@ class GarmentRefinerSettings:
     visibility_every: int = 10
     visibility_tolerance: float = 0.01
     sliver_angle: float = 2.0
+    strain_trust: float = 0.03
     max_step: float = 0.05
     progress: bool = False
     seed: int = 0
@@ -146,4 +151,5 @@ class GarmentRefinerSettings:
         check_range("visibility_every", self.visibility_every, 1)
         check_range("visibility_tolerance", self.visibility_tolerance, 0.0)
         check_range("sliver_angle", self.sliver_angle, 0.0, 30.0)
+        check_range("strain_trust", self.strain_trust, 0.0)
         check_range("max_step", self.max_step, 0.0, low_open=True)
