@@ -3,9 +3,10 @@
 # (docs/training.md). Required: task=isp|prior|bundle; data.root for isp and prior.
 defaults:
   - train_schema
+  - _self_
+  - scale: null  # scale=gpu: the image models at a GPU's scale (conf/scale/gpu.yaml)
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled
-  - _self_
 
 # Hydra writes nothing: the run folder (out_dir) holds the composed config (train_config.yaml),
 # run.json, checkpoints and the JSONL loss log, written by dmap-train itself.

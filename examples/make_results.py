@@ -5,7 +5,8 @@ Each configuration below is evaluated with ``dmap-evaluate`` (same configs as
 ``dmap-reconstruct``); configurations whose weights are not shipped yet are listed as skipped.
 The tables are regenerated; a hand-written section of an existing file, from its
 "## Reading these numbers" heading on, is kept as it is (update its numbers by hand).
-``--only TEXT`` (repeatable) re-evaluates only the rows whose title contains one of the texts and
+``--work DIR`` keeps every row's evaluation and reuses the finished ones, so an interrupted run
+resumes row by row. ``--only TEXT`` (repeatable) re-evaluates only the rows whose title contains one of the texts and
 copies every other table from the existing file (a row it does not have yet is evaluated); the
 header then names the rows of the last run.
 """
@@ -20,6 +21,8 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from datetime import date
 from pathlib import Path
+
+from dmap.evaluate import markdown_table, summarise
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -107,6 +110,10 @@ def main() -> None:
     parser.add_argument("--out", default=str(REPO / "docs" / "results.md"))
     parser.add_argument("--jobs", type=int, default=1,
                         help="rows evaluated at once (each with one torch thread when > 1)")
+    parser.add_argument("--work", default=None, metavar="DIR",
+                        help="keep each row's dmap-evaluate output in DIR/<row key>/ and reuse a finished "
+                             "one (an interrupted run resumes row by row; the key hashes the row's "
+                             "title, overrides, data, split and sample count)")
     parser.add_argument("--only", action="append", default=[], metavar="TEXT",
                         help="re-evaluate only rows whose title contains TEXT (repeatable); keep the others")
     args = parser.parse_args()
@@ -119,29 +126,52 @@ def main() -> None:
         n = f" --per-category {args.per_category}" if args.per_category and title not in WHOLE_SPLIT else ""
         return f"`dmap-evaluate --data DATA --split {args.split}{n}" + (" -- " + " ".join(overrides) if overrides else "") + "`"
 
-    def evaluate(row: tuple[str, list[str]]) -> str:
-        title, overrides = row
-        if args.only and not any(t in title for t in args.only) and title in kept:
+    def wanted(title: str) -> bool:
+        return not (args.only and not any(t in title for t in args.only) and title in kept)
+
+    def evaluate_part(part: tuple[str, list[str], str, Path]) -> str | None:
+        """One category of one row into ``folder`` (reused when finished); the failure reason or None."""
+        title, overrides, category, folder = part
+        if (folder / "results.json").is_file():
+            return None
+        folder.mkdir(parents=True, exist_ok=True)
+        cmd = [exe, "--data", args.data, "--split", args.split, "--out", str(folder), "--title", title,
+               "--categories", category]
+        if args.per_category and title not in WHOLE_SPLIT:
+            cmd += ["--per-category", str(args.per_category)]
+        env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
+        with open(folder / "progress.log", "w") as log:  # one line per sample, to follow a long row
+            run = subprocess.run(cmd + ["--", *overrides], stdout=subprocess.DEVNULL, stderr=log, env=env)
+        if run.returncode != 0:
+            lines = (folder / "progress.log").read_text().strip().splitlines() or ["failed"]
+            return lines[-1]
+        return None
+
+    def section(title: str, overrides: list[str], folders: list[Path], failures: list[str | None]) -> str:
+        if not wanted(title):
             table = kept[title].rstrip("\n")
             if table.endswith("`") and "\n`dmap-evaluate" in table:  # the command as the row is spelled today
                 table = table[:table.rindex("\n`dmap-evaluate")]
             return table + "\n\n" + command(title, overrides) + "\n"
-        with tempfile.TemporaryDirectory() as tmp:
-            cmd = [exe, "--data", args.data, "--split", args.split, "--out", tmp, "--title", title]
-            if args.per_category and title not in WHOLE_SPLIT:
-                cmd += ["--per-category", str(args.per_category)]
-            env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
-            run = subprocess.run(cmd + ["--", *overrides], capture_output=True, text=True, env=env)
-            if run.returncode != 0:
-                reason = (run.stderr.strip().splitlines() or ["failed"])[-1]
-                print(f"skipped: {title}: {reason}", file=sys.stderr)
-                return f"### {title}\n\nSkipped: `{reason}`\n"
-            md = (Path(tmp) / "results.md").read_text()
+        reason = next((f for f in failures if f), None)
+        if reason:
+            print(f"skipped: {title}: {reason}", file=sys.stderr)
+            return f"### {title}\n\nSkipped: `{reason}`\n"
+        md = markdown_table(summarise(merged_samples(folders)), title)
         print(md, flush=True)
         return md + "\n" + command(title, overrides) + "\n"
 
-    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # rows keep their order
-        sections = list(pool.map(evaluate, CONFIGS))
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(args.work) if args.work else Path(tmp)
+        parts, rows = [], []
+        for title, overrides in CONFIGS:
+            folders = [root / row_key(title, overrides, args) / c for c in CATEGORIES]
+            rows.append((title, overrides, folders))
+            if wanted(title):
+                parts += [(title, overrides, c, f) for c, f in zip(CATEGORIES, folders)]
+        with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # categories of rows, in order
+            failed = dict(zip([p[3] for p in parts], pool.map(evaluate_part, parts)))
+        sections = [section(t, o, fs, [failed.get(f) for f in fs]) for t, o, fs in rows]
     per_category = f" --per-category {args.per_category}" if args.per_category else ""
     header = f"""# Results
 
@@ -173,6 +203,33 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
     notes = "\n" + old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""  # hand-written, kept
     out.write_text(header + "\n".join(sections) + notes)
     print(f"wrote {args.out}")
+
+
+CATEGORIES = ("skirt", "trousers", "shirt", "open_shirt")
+"""``dmap.types.CATEGORIES``: each row is evaluated one category at a time (in parallel with ``--jobs``)."""
+
+
+def merged_samples(folders: list[Path]) -> list:
+    """The per-sample results of a row's category folders, as ``dmap.evaluate.SampleResult``."""
+    import json
+
+    from dmap.evaluate import SampleResult
+
+    out = []
+    for folder in folders:
+        for s in json.loads((folder / "results.json").read_text())["samples"]:
+            metrics = {k: v for k, v in s.items() if k not in ("category", "index", "seconds")}
+            out.append(SampleResult(s["category"], s["index"], metrics, s["seconds"]))
+    return out
+
+
+def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
+    """Folder name of a row's evaluation under ``--work``: what decides its numbers, hashed."""
+    import hashlib
+
+    n = 0 if title in WHOLE_SPLIT else args.per_category
+    text = "\n".join([title, *overrides, str(Path(args.data).resolve()), args.split, str(n)])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def previous_sections(text: str) -> dict[str, str]:

@@ -120,3 +120,19 @@ def test_paths_do_not_depend_on_cwd(tmp_path, monkeypatch):
     assert cfg.input == "builtin://examples/synthetic_skirt.npz"
     example = Path(resolve_asset(cfg.input, REGISTRY))
     assert example.is_absolute() and example.is_file()
+
+
+def test_the_gpu_scale_of_the_image_models_is_one_switch():
+    from omegaconf import open_dict
+
+    from dmap.cli.train import _store_schema, settings_from_cfg
+
+    _store_schema()
+    cfg = compose("train", ["task=mapping", "data.root=data/synth", "scale=gpu", "mapping.steps=7"], REGISTRY)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    s = settings_from_cfg(cfg)
+    assert (s.mapping.views.resolution, s.mapping.device, s.mapping.steps) == (256, "cuda", 7)  # the command line wins
+    assert s.back_normals.network.block_out_channels == [64, 128, 256, 256]
+    plain = compose("train", ["task=mapping"], REGISTRY)
+    assert plain.mapping.views.resolution == 128 and plain.mapping.network.block_out_channels == [32, 48, 64, 96]
