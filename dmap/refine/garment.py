@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from typing import Any, Callable
 
 import numpy as np
@@ -74,7 +75,9 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
         posed_length = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)
         untrusted = np.abs(posed_length / np.maximum(pattern_length, 1e-12) - 1.0).max(1) > trust
         if untrusted.any():
-            own = RestState.from_mesh(posed, welded[untrusted], material, rest_angle="flat")
+            with warnings.catch_warnings():  # only its triangles are used, not its edges' bending
+                warnings.simplefilter("ignore", UserWarning)
+                own = RestState.from_mesh(posed, welded[untrusted], material, rest_angle="flat")
             rest_inv[torch.as_tensor(untrusted)] = own.rest_inv.to(rest_inv)
             face_area[torch.as_tensor(untrusted)] = own.face_area.to(face_area)
     strain_rest = dataclasses.replace(rest, faces=rest.faces[keep], rest_inv=rest_inv[keep], face_area=face_area[keep])

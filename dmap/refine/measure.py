@@ -3,7 +3,7 @@
 Two steps, so the slow prior runs once::
 
     python -m dmap.refine.measure priors  OUT [--per-category 3]   # the DISP prior's garments, cached
-    python -m dmap.refine.measure refine  OUT [KEY=VALUE ...]      # refine each, score before and after
+    python -m dmap.refine.measure refine  OUT [KEY=VALUE ...] [--name NAME]  # refine, score before and after
 
 The prior is the ground-truth-mapping protocol with the default garment prior
 (``experiment=ground_truth_mapping``: every observation from the sample, the garment from
@@ -60,16 +60,17 @@ def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, spl
     return written
 
 
-def refine_cached(out: Path, overrides: Sequence[str] = ()) -> list[dict[str, Any]]:
+def refine_cached(out: Path, overrides: Sequence[str] = (), name: str = "refine") -> list[dict[str, Any]]:
     """Refine every cached prior garment of ``out`` and score it before and after.
 
     Returns:
         One row per garment: ``category``, ``sample``, ``before`` and ``after`` (``score``),
-        ``seconds`` of the refinement; also written to ``OUT/refine.json``.
+        ``seconds`` of the refinement; also written to ``OUT/<name>.json``.
     """
     from dmap.evaluate import apply_settings, score
     from dmap.io import load_context
-    from dmap.refine.garment import refine_garment
+    from dmap.physics import drape_quality
+    from dmap.refine.garment import pattern_rest_state, refine_garment
     from dmap.refine.settings import GarmentRefinerSettings
 
     settings = apply_settings(GarmentRefinerSettings(), overrides)
@@ -84,12 +85,18 @@ def refine_cached(out: Path, overrides: Sequence[str] = ()) -> list[dict[str, An
                "before": score(record["prior"].posed.mesh, ctx.ground_truth),
                "after": score(refined.posed.mesh, ctx.ground_truth), "seconds": seconds,
                "diagnostics": {k: v for k, v in refined.diagnostics.items() if k != "history"}}
+        rest, _ = pattern_rest_state(record["prior"].rest.mesh)
+        body = record["observations"].body
+        for key, garment in (("before", record["prior"]), ("after", refined)):
+            mesh = garment.posed.mesh
+            quality = drape_quality(mesh.vertices, mesh.mesh_faces, body.vertices, body.faces, rest)
+            row[key].update({k: quality[k] for k in ("penetration_fraction", "stretch_abs_mean")})
         rows.append(row)
         b, a = row["before"], row["after"]
         print(f"{path.stem}: CD {b['chamfer_cm']:.3f} -> {a['chamfer_cm']:.3f} cm, IoU {b['iou']:.4f} -> "
               f"{a['iou']:.4f}, NC {b['normal_consistency']:.4f} -> {a['normal_consistency']:.4f}, "
               f"{seconds:.1f} s", flush=True)
-    (out / "refine.json").write_text(json.dumps(rows, indent=1, default=str))
+    (out / f"{name}.json").write_text(json.dumps(rows, indent=1, default=str))
     return rows
 
 
@@ -101,6 +108,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--per-category", type=int, default=3)
     parser.add_argument("--data", default="data/synth")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--name", default="refine", help="the results file, OUT/<name>.json")
     args = parser.parse_args(argv)
     import torch
 
@@ -108,7 +116,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.step == "priors":
         cache_priors(args.out, args.data, args.per_category)
     else:
-        refine_cached(args.out, args.overrides)
+        refine_cached(args.out, args.overrides, args.name)
 
 
 if __name__ == "__main__":
