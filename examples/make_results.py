@@ -14,6 +14,7 @@ header then names the rows of the last run.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -98,6 +99,22 @@ and mapping networks (the defaults)."""
 
 WHOLE_SPLIT = {LEARNED_ROWS[0][0], LEARNED_ROWS[1][0], LEARNED_ROWS[2][0]}
 """The main rows: always on every garment of the split, whatever ``--per-category`` says."""
+
+DIFFUSION = ["--back-normals", "runs/mapping-diffusion/back_normals", "--mapping", "runs/mapping-diffusion/mapping"]
+"""The diffusion variants: a local bundle (``docs/mapping.md`` says how it is made; not shipped)."""
+
+IMAGE_MODEL_ROWS = [
+    ("Image models on the validation split: regression (the shipped mapping-v1)", "val", "image_models_val.json", []),
+    ("Image models on the validation split: diffusion (warm-started from the regression weights, 300 steps)",
+     "val", "image_models_diffusion_val.json", DIFFUSION),
+    ("Image models on the test split: regression (the shipped mapping-v1, the default)", "test",
+     "image_models_test.json", []),
+]
+"""Accuracy of the back-normal and mapping networks (``examples/image_model_results.py``), one JSON per
+row in ``docs/images/``: ``(title, split, file, options)``. The variants are compared on the
+validation split, which chooses the default; the default is reported on the test split. A missing
+file, or one whose title ``--only`` names, is measured again (a variant whose weights are not here is
+skipped)."""
 
 CONFIGS = [(title, [*GROUND_TRUTH_MAPPING, *overrides]) for title, overrides in _GROUND_TRUTH_ROWS] + LEARNED_ROWS
 
@@ -200,9 +217,37 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
                    "whose titles contain those texts; the other tables are from the run before, "
                    "with the same bundle and data.\n")
     header += "\n"
+    images = image_model_sections(args)
     notes = "\n" + old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""  # hand-written, kept
-    out.write_text(header + "\n".join(sections) + notes)
+    out.write_text(header + "\n".join(sections) + images + notes)
     print(f"wrote {args.out}")
+
+
+def image_model_sections(args: argparse.Namespace) -> str:
+    """The image-model tables (``IMAGE_MODEL_ROWS``), measured where needed."""
+    sys.path.insert(0, str(REPO / "examples"))
+    from image_model_results import table
+
+    parts = ["\n## Image models (back normals and mapping)\n\n"
+             "Each held-out drape at its own view, ground-truth N_F and body; the mapping model sees the "
+             "back-normal model's N_B and back mask, as in the pipeline. (u, v) error in pattern units "
+             "([-1, 1]^2; a cell of the 64^2 UV map is 0.031). Diffusion variants: 20 DDIM steps "
+             "(`dmap.mapping.settings.SamplingSettings`) with the body-order constraint.\n"]
+    for title, split, name, options in IMAGE_MODEL_ROWS:
+        path = REPO / "docs" / "images" / name
+        spelled = " ".join(["python examples/image_model_results.py --split", split, *options,
+                            "--out", str(path.relative_to(REPO))])
+        if not path.is_file() or (args.only and any(t in title for t in args.only)):
+            run = subprocess.run([sys.executable, str(REPO / "examples" / "image_model_results.py"), "--data",
+                                  args.data, "--split", split, *options, "--title", title, "--out", str(path)],
+                                 capture_output=True, text=True, cwd=REPO)
+            if run.returncode != 0:
+                reason = (run.stderr.strip().splitlines() or ["failed"])[-1]
+                parts.append(f"### {title}\n\nSkipped: `{reason}`\n")
+                continue
+        result = json.loads(path.read_text())
+        parts.append(table(result, title) + f"\n`{spelled}`\n")
+    return "\n".join(parts)
 
 
 CATEGORIES = ("skirt", "trousers", "shirt", "open_shirt")
@@ -211,8 +256,6 @@ CATEGORIES = ("skirt", "trousers", "shirt", "open_shirt")
 
 def merged_samples(folders: list[Path]) -> list:
     """The per-sample results of a row's category folders, as ``dmap.evaluate.SampleResult``."""
-    import json
-
     from dmap.evaluate import SampleResult
 
     out = []
