@@ -37,7 +37,7 @@ from dmap.physics.energies import vertex_normals
 from dmap.render.raycast import RayCaster, merge_closest
 from dmap.types import GarmentMeshData, Observations
 
-__all__ = ["ImageLosses", "uv_map_weights"]
+__all__ = ["ImageLosses", "uv_map_weights", "match_nearest", "coverage_gap"]
 
 CM = 100.0
 """Centimetres per metre: the unit of the residuals."""
@@ -75,6 +75,43 @@ def _sample(image: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
     grid = torch.stack([2.0 * pixels[:, 0] / w - 1.0, 2.0 * pixels[:, 1] / h - 1.0], -1)
     return F.grid_sample(image[None], grid[None, None].to(image), mode="bilinear", padding_mode="zeros",
                          align_corners=False)[0, :, 0]
+
+
+def match_nearest(centres: np.ndarray, pix: np.ndarray,
+                  candidates: np.ndarray) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Pair each pixel centre with the nearest of some projected vertices (the soft silhouette's
+    inside half: a pixel the mesh should cover but does not pulls that vertex).
+
+    Args:
+        centres: ``(N, 2)`` pixel centres (``j + 0.5, i + 0.5``).
+        pix: ``(V, 2)`` projected vertices.
+        candidates: indices into ``pix`` of the vertices that may be matched.
+
+    Returns:
+        ``(centres (N, 2) float32, vertices (N,) int64)`` as tensors, or ``None`` when either set is empty.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(centres) == 0 or len(candidates) == 0:
+        return None
+    _, nearest = cKDTree(pix[candidates]).query(centres)
+    return torch.as_tensor(centres, dtype=torch.float32), torch.as_tensor(candidates[nearest])
+
+
+def coverage_gap(camera: Any, pix: torch.Tensor, depth: torch.Tensor, centres: torch.Tensor,
+                 nearest: torch.Tensor) -> torch.Tensor:
+    """Mean squared image distance (cm^2 at each vertex's depth) from pixel centres to their vertices.
+
+    Args:
+        camera: the view's camera (``metres_per_pixel``).
+        pix: ``(V, 2)`` projected vertices (gradients flow through); ``depth`` ``(V,)`` their depth.
+        centres, nearest: the pairs of :func:`match_nearest`.
+
+    Returns:
+        A 0-dim tensor.
+    """
+    gap = (pix[nearest] - centres) * (camera.metres_per_pixel(depth[nearest]) * CM)[:, None]
+    return (gap * gap).sum(-1).mean()
 
 
 def uv_map_weights(mesh: GarmentMeshData, partial_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -193,8 +230,6 @@ class ImageLosses:
         Returns:
             ``{"<view>_visible": count, "<view>_uncovered": count}``.
         """
-        from scipy.spatial import cKDTree
-
         self.garment_caster.update(vertices)
         h, w = self.camera.image_shape
         stats: dict[str, float] = {}
@@ -220,11 +255,9 @@ class ImageLosses:
             centres = np.stack([cols + 0.5, rows + 0.5], 1)
             o, d = _rays_through(self.camera, centres, view)
             missed = ~self.garment_caster.cast(o, d).hit
-            if missed.any() and inside.any():
-                candidates = np.flatnonzero(inside)
-                _, nearest = cKDTree(pix[candidates]).query(centres[missed])
-                self.uncovered[view] = (torch.as_tensor(centres[missed], dtype=torch.float32),
-                                        torch.as_tensor(candidates[nearest]))
+            match = match_nearest(centres[missed], pix, np.flatnonzero(inside))
+            if match is not None:
+                self.uncovered[view] = match
             else:
                 self.uncovered.pop(view, None)
             stats[f"{view}_visible"] = float(seen.sum())
@@ -277,8 +310,7 @@ class ImageLosses:
                     terms["uv"] = terms["uv"] + _robust((diff * diff).sum(-1), _UV_SCALE_CM).mean() / len(self.views)
             if view in self.uncovered:
                 centres, nearest = self.uncovered[view]
-                gap = (pix[nearest] - centres) * (self.camera.metres_per_pixel(depth[nearest]) * CM)[:, None]
-                terms["coverage"] = terms["coverage"] + (gap * gap).sum(-1).mean() / len(self.views)
+                terms["coverage"] = terms["coverage"] + coverage_gap(self.camera, pix, depth, centres, nearest) / len(self.views)
         if len(self.uv_targets):
             points = (self.uv_weights[..., None] * x[self.uv_vertices_t]).sum(1)
             terms["uv_map"] = ((points - self.uv_targets) * CM).pow(2).sum(-1).mean()

@@ -1,10 +1,14 @@
-"""Settings of the garment refinement (paper Sec. 4.3.3), importable without torch.
+"""Settings of the garment and body refinements (paper Sec. 4.3.3-4.3.4), importable without torch.
 
 :class:`GarmentRefinerSettings` is every setting of the method: the two phases (``ndf``: the neural
 displacement field, Eq. nn; ``vertices``: the free vertices), each switchable with its iterations
 and learning rate, the weights of the terms of Eq. (postrefine) (``weights``) and how often
 visibility is recomputed. The ``displacement_field`` garment refiner's config extends it, so its
 override paths are these field paths (``garment_refiner.ndf.iterations=100``).
+
+:class:`BodyRefineSettings` is every setting of the body refinement (Eq. bodyrefine): the weights of
+its terms (:class:`BodyLossWeights`), the iterations and the learning rates of pose, shape and
+translation; the ``anny_fit`` body refiner's config extends it (``body_refiner.weights.order=2``).
 """
 
 from __future__ import annotations
@@ -13,7 +17,8 @@ from dataclasses import dataclass, field
 
 from dmap._settings import check_range, nested
 
-__all__ = ["LossWeights", "FieldConfig", "VertexConfig", "GarmentRefinerSettings"]
+__all__ = ["LossWeights", "FieldConfig", "VertexConfig", "GarmentRefinerSettings", "BodyLossWeights",
+           "BodyRefineSettings"]
 
 
 @dataclass
@@ -153,3 +158,91 @@ class GarmentRefinerSettings:
         check_range("sliver_angle", self.sliver_angle, 0.0, 30.0)
         check_range("strain_trust", self.strain_trust, 0.0)
         check_range("max_step", self.max_step, 0.0, low_open=True)
+
+
+@dataclass
+class BodyLossWeights:
+    """Weights of the terms of Eq. (bodyrefine); 0 switches a term off.
+
+    Geometric residuals are in centimetres (a 1 cm misfit costs 1, squared where squared); the
+    priors are in the units of the parameters.
+
+    Attributes:
+        mask: L_mask, outside part: every vertex of a body part that the garment covers
+            (``BodyRefineSettings.clothed_fraction``) and that no other part of the body hides is
+            pulled back inside the garment masks by its distance to them, squared (cm^2, mean over
+            those vertices).
+        coverage: L_mask, inside part: every garment pixel where the garment wraps the body (its
+            front and back surfaces, seen in the two views, are ``min_thickness`` apart) and that
+            the body does not cover pulls the nearest projected body vertex (cm^2 of image distance).
+        order: L_order (Eq. lorder): ``ReLU(D^g - D^b + delta)`` at every body vertex that projects
+            onto garment pixels, front and mirrored back (cm, mean over those vertices).
+        joints: L_joint: squared image distance of the body's projected COCO keypoints to the
+            observed 2D keypoints (cm^2 at the keypoint's depth, mean over the visible ones).
+        shape: the shape regulariser: ``||beta - beta_0||^2`` over the six anny phenotype values
+            (each in [0, 1]) against the estimate's.
+        pose: the pose prior: ``||theta - theta_0||^2`` over the rotation vectors of every posed bone
+            but the root (radians^2) against the estimate's.
+    """
+
+    mask: float = 1.0
+    coverage: float = 0.1
+    order: float = 1.0
+    joints: float = 1.0
+    shape: float = 10.0
+    pose: float = 1.0
+
+    def __post_init__(self) -> None:
+        for key, value in vars(self).items():
+            check_range(f"weights.{key}", value, 0.0)
+
+
+@dataclass
+class BodyRefineSettings:
+    """Every setting of the body refinement (paper Sec. 4.3.4, Eq. bodyrefine).
+
+    Attributes:
+        weights: the terms (:class:`BodyLossWeights`).
+        iterations: Adam steps on pose, shape and translation together (0: the body is only
+            re-rendered).
+        pose_lr: Adam's learning rate of the bone rotation vectors (radians per step).
+        shape_lr: of the anny phenotype values (per step; they stay clamped to [0, 1]).
+        translation_lr: of the body's translation (metres per step).
+        order_margin: delta of Eq. (lorder), metres: the body may lie this far in front of the
+            garment surface before the order term counts it.
+        clothed_fraction: a body part counts as covered by the garment (the mask term keeps it
+            inside the garment masks) when at least this fraction of its pixels in the estimate's
+            S_F and S_B are garment pixels.
+        min_thickness: metres between the garment's front and back surfaces (D_F^g and D_B^g at the
+            same pixel) above which the body is taken to fill the pixel (the coverage term).
+        visibility_every: iterations between two renders of the current body (its depth decides
+            which vertices another part of the body hides, and which pixels it covers).
+        hidden_tolerance: metres behind the body's own surface at which a vertex counts as hidden.
+        max_step: metres; an iteration that moves a vertex further than this, or produces NaN,
+            stops with ``NumericalError``.
+        progress: show a progress bar.
+    """
+
+    weights: BodyLossWeights = field(default_factory=BodyLossWeights)
+    iterations: int = 100
+    pose_lr: float = 0.01
+    shape_lr: float = 0.01
+    translation_lr: float = 0.002
+    order_margin: float = 0.005
+    clothed_fraction: float = 0.95
+    min_thickness: float = 0.1
+    visibility_every: int = 10
+    hidden_tolerance: float = 0.01
+    max_step: float = 0.1
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        self.weights = nested(BodyLossWeights, self.weights)
+        check_range("iterations", self.iterations, 0)
+        for key in ("pose_lr", "shape_lr", "translation_lr", "max_step"):
+            check_range(key, getattr(self, key), 0.0, low_open=True)
+        check_range("order_margin", self.order_margin, 0.0)
+        check_range("clothed_fraction", self.clothed_fraction, 0.0, 1.0)
+        check_range("min_thickness", self.min_thickness, 0.0)
+        check_range("visibility_every", self.visibility_every, 1)
+        check_range("hidden_tolerance", self.hidden_tolerance, 0.0)
