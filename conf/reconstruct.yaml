@@ -32,6 +32,9 @@ overwrite: false
 seed: 0
 
 hydra:
+  # run.dir stays Hydra's outputs/<date>/<time> by default; dmap-reconstruct sets it to
+  # ${output_dir} when output_dir is given (and hydra.run.dir is not), so that the job log goes
+  # into the chosen output folder and nothing into the working directory (docs/outputs.md).
   job:
     name: reconstruct  # the log file's name (reconstruct.log)
     chdir: false

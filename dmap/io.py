@@ -6,7 +6,9 @@ by ``dmap-synth``), given as a path or as an asset URI that a plugin resolves (t
 with a synthetic sample's ground truth beside it (for the oracle test doubles and for metrics);
 :func:`load_input` the input alone.
 Outputs are written atomically: everything goes to a hidden sibling folder first and is moved into
-place only when all files are complete, so a failed run leaves no partial result.
+place only when all files are complete, so a failed run leaves no partial result. The meshes and
+maps are written here, the GLB scene, the sewing pattern and the summary image by ``dmap.output``
+(``docs/outputs.md`` describes every file).
 """
 
 from __future__ import annotations
@@ -120,13 +122,15 @@ def write_obj_with_pattern(path: Path, mesh: Any) -> None:
 
 def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, config_yaml: str | None = None,
                          metrics: Mapping[str, float] | None = None) -> Path:
-    """Write a reconstruction's files atomically into ``out_dir``.
+    """Write a reconstruction's files atomically into ``out_dir`` (``docs/outputs.md`` describes them).
 
-    Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment_rest.obj`` (the final
-    G_rest), ``body.ply``, ``maps.npz`` (U~, M~, the prior's U^, the final rest garment's M and z),
-    ``summary.json`` (category, timings and the
-    ``metrics`` given) and ``config.yaml``. It writes what it is given and computes nothing: the
-    metrics of a synthetic input come from ``dmap.evaluate.score``.
+    Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment.glb`` (the same garment
+    and the body, one glTF scene), ``garment_rest.obj`` (the final G_rest), ``pattern.json`` and
+    ``pattern.svg`` (G_rest's sewing pattern, ``dmap.output.pattern``), ``body.ply``, ``maps.npz``
+    (U~, M~, the prior's U^, the final rest garment's M and z), ``summary.png`` (input, observations,
+    the reconstruction over them, the pattern), ``summary.json`` (category, timings and the
+    ``metrics`` given) and ``config.yaml``. It writes what it is given and computes nothing but
+    drawings: the metrics of a synthetic input come from ``dmap.evaluate.score``.
 
     Args:
         result: the reconstruction.
@@ -134,38 +138,15 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
         config_yaml: the composed configuration, written as ``config.yaml`` when given.
         metrics: metric name -> value, written into ``summary.json`` when given.
     """
-    import trimesh
-
-    from dmap._checks import to_numpy
+    from dmap.output import write_outputs
 
     out = Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
-        write_obj_with_pattern(tmp / "garment.obj", result.garment.mesh)
-        write_obj_with_pattern(tmp / "garment_rest.obj", result.rest.mesh)
-        body = result.body
-        trimesh.Trimesh(to_numpy(body.vertices), to_numpy(body.faces), process=False).export(tmp / "body.ply")
-        obs = result.observations
-        maps = {
-            "partial_uv": to_numpy(obs.partial_uv.positions),
-            "partial_mask": to_numpy(obs.partial_uv.mask),
-            "panel_mask": to_numpy(result.rest.panel_mask),
-            "latent": to_numpy(result.rest.latent),
-        }
-        if result.prior.posed.uv_map is not None:
-            maps["uv_map"] = to_numpy(result.prior.posed.uv_map)
-            maps["uv_mask"] = to_numpy(result.prior.posed.uv_mask)
-        np.savez_compressed(tmp / "maps.npz", **maps)
-        summary: dict[str, Any] = {
-            "input": obs.input.name,
-            "category": obs.segmentation.category,
-            "num_vertices": int(to_numpy(result.garment.mesh.vertices).shape[0]),
-            "timings_s": {k: round(float(v), 4) for k, v in result.timings.items()},
-        }
-        if metrics is not None:
-            summary["metrics"] = {k: float(v) for k, v in metrics.items()}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        _write_meshes_and_maps(result, tmp)
+        write_outputs(result, tmp)
+        (tmp / "summary.json").write_text(json.dumps(_summary(result, metrics), indent=2) + "\n")
         if config_yaml is not None:
             (tmp / "config.yaml").write_text(config_yaml)
         if out.exists():
@@ -178,3 +159,40 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def _write_meshes_and_maps(result: Reconstruction, folder: Path) -> None:
+    """``garment.obj``, ``garment_rest.obj``, ``body.ply`` and ``maps.npz`` of ``result`` into ``folder``."""
+    import trimesh
+
+    from dmap._checks import to_numpy
+
+    write_obj_with_pattern(folder / "garment.obj", result.garment.mesh)
+    write_obj_with_pattern(folder / "garment_rest.obj", result.rest.mesh)
+    body = result.body
+    trimesh.Trimesh(to_numpy(body.vertices), to_numpy(body.faces), process=False).export(folder / "body.ply")
+    obs = result.observations
+    maps = {
+        "partial_uv": to_numpy(obs.partial_uv.positions),
+        "partial_mask": to_numpy(obs.partial_uv.mask),
+        "panel_mask": to_numpy(result.rest.panel_mask),
+        "latent": to_numpy(result.rest.latent),
+    }
+    if result.prior.posed.uv_map is not None:
+        maps["uv_map"] = to_numpy(result.prior.posed.uv_map)
+        maps["uv_mask"] = to_numpy(result.prior.posed.uv_mask)
+    np.savez_compressed(folder / "maps.npz", **maps)
+
+
+def _summary(result: Reconstruction, metrics: Mapping[str, float] | None) -> dict[str, Any]:
+    """The content of ``summary.json``."""
+    obs = result.observations
+    summary: dict[str, Any] = {
+        "input": obs.input.name,
+        "category": obs.segmentation.category,
+        "num_vertices": int(np.asarray(result.garment.mesh.vertices).shape[0]),
+        "timings_s": {k: round(float(v), 4) for k, v in result.timings.items()},
+    }
+    if metrics is not None:
+        summary["metrics"] = {k: float(v) for k, v in metrics.items()}
+    return summary

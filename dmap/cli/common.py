@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, NoReturn, Sequence
 
 from dmap.errors import DmapError
@@ -43,7 +45,8 @@ def run_hydra_job(config_name: str, argv: Sequence[str], job: Callable[[Any], An
     bad setting) stops the command with one line before the run directory exists. Multirun
     (``-m``) and Hydra's own flags (``--cfg``, ``--help``) go to ``hydra.main``, which composes
     each job itself. After a failed job, Hydra's run directory is removed if it holds nothing but
-    its log.
+    its log (with the folders above it that the run created); a single run whose run directory
+    existed before loses only the log files the run added to it.
 
     Args:
         config_name: primary config (``reconstruct``, ``evaluate``).
@@ -55,11 +58,11 @@ def run_hydra_job(config_name: str, argv: Sequence[str], job: Callable[[Any], An
     """
     argv = list(argv)
 
-    def task(cfg: Any) -> Any:
+    def task(cfg: Any, before: RunDirSnapshot | None = None) -> Any:
         try:
             return run_guarded(lambda: job(cfg))
         except BaseException:
-            _remove_empty_run_dir()
+            _remove_empty_run_dir(before)
             raise
 
     if not any(a in ("-m", "--multirun") or a.startswith("--") for a in argv):
@@ -109,27 +112,70 @@ def _run_once(config_name: str, overrides: Sequence[str], task: Callable[[Any], 
     configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
     if cfg.hydra.mode is None:
         cfg.hydra.mode = RunMode.RUN
+    before = RunDirSnapshot.take(cfg)
     callbacks = Callbacks(cfg)
     callbacks.on_run_start(config=cfg, config_name=config_name)
     ret = run_job(hydra_context=HydraContext(config_loader=app.config_loader, callbacks=callbacks),
-                  task_function=task, config=cfg, job_dir_key="hydra.run.dir", job_subdir_key=None)
+                  task_function=lambda job_cfg: task(job_cfg, before), config=cfg,
+                  job_dir_key="hydra.run.dir", job_subdir_key=None)
     callbacks.on_run_end(config=cfg, config_name=config_name, job_return=ret)
     return ret.return_value  # raises the job's exception
 
 
-def _remove_empty_run_dir() -> None:
-    """After a failure, remove Hydra's run directory if it holds nothing but its log file."""
+@dataclass(frozen=True)
+class RunDirSnapshot:
+    """What existed of a single run's directory before the run (for the cleanup after a failure).
+
+    Attributes:
+        path: the run directory, absolute.
+        logs: names of the ``.log`` files it held; ``None`` when it did not exist.
+        top: the highest folder of ``path`` (itself or one above it) that did not exist, or ``None``.
+    """
+
+    path: Path
+    logs: frozenset[str] | None
+    top: Path | None
+
+    @classmethod
+    def take(cls, cfg: Any) -> "RunDirSnapshot | None":
+        """The snapshot of ``cfg.hydra.run.dir``, or ``None`` when it does not resolve yet."""
+        try:
+            path = Path(str(cfg.hydra.run.dir)).absolute()
+        except Exception:
+            return None
+        top, p = None, path
+        while not p.exists() and p != p.parent:
+            top, p = p, p.parent
+        logs = frozenset(q.name for q in path.glob("*.log")) if path.is_dir() else None
+        return cls(path, logs, top)
+
+
+def _remove_empty_run_dir(before: RunDirSnapshot | None = None) -> None:
+    """After a failure, remove Hydra's run directory if it holds nothing but its log file, and the
+    folders above it that the run created (``before``); from a run directory that existed before
+    the run, remove only the log files the run added."""
     import shutil
-    from pathlib import Path
 
     from hydra.core.hydra_config import HydraConfig
 
     try:
-        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        run_dir = Path(HydraConfig.get().runtime.output_dir).absolute()
     except Exception:
         return
-    if run_dir.is_dir() and all(p.suffix == ".log" for p in run_dir.iterdir()):
+    if not run_dir.is_dir():
+        return
+    if before is not None and before.path == run_dir and before.logs is not None:
+        for log in run_dir.glob("*.log"):
+            if log.name not in before.logs:
+                log.unlink(missing_ok=True)
+        return
+    if all(p.suffix == ".log" for p in run_dir.iterdir()):
         shutil.rmtree(run_dir, ignore_errors=True)
+        if before is not None and before.path == run_dir and before.top is not None:
+            p = run_dir.parent
+            while p != before.top.parent and p.is_dir() and not any(p.iterdir()):
+                p.rmdir()
+                p = p.parent
 
 
 def quote_override(key: str, value: Any) -> str:

@@ -7,7 +7,9 @@ Usage::
     dmap-reconstruct experiment=no_refine              # an ablation overlay
     dmap-reconstruct -m experiment=full,no_refine      # a sweep (Hydra multirun)
 
-Any Hydra override works. Configuration errors (unknown plugin, wrong type, missing required value)
+Any Hydra override works. With ``output_dir=...`` (and no ``hydra.run.dir=...``) Hydra's job log
+(``reconstruct.log``) goes into the output folder, so a run writes nothing else.
+Configuration errors (unknown plugin, wrong type, missing required value)
 are reported on one line with exit code 2 before anything is written; run-time errors on one line
 with exit code 1, leaving no partial output.
 """
@@ -49,12 +51,22 @@ def run(cfg: Any) -> Path:
     return out_dir
 
 
+def with_run_dir_in_output_dir(argv: Sequence[str]) -> list[str]:
+    """The command line with ``hydra.run.dir=${output_dir}`` added when a single run chooses its
+    ``output_dir`` and not its run directory: Hydra's job log then goes into the output folder and
+    nothing (no ``outputs/<date>/<time>/``) into the working directory."""
+    argv = list(argv)
+    chosen = any(a.lstrip("+").startswith("output_dir=") for a in argv)
+    own = any(a.lstrip("+").startswith("hydra.run") or a in ("-m", "--multirun") for a in argv)
+    return [*argv, "hydra.run.dir=${output_dir}"] if chosen and not own else argv
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     from dmap.cli.config import require_values
     from dmap.registry import STAGES
 
-    run_hydra_job(CONFIG_NAME, sys.argv[1:] if argv is None else argv, run,
+    run_hydra_job(CONFIG_NAME, with_run_dir_in_output_dir(sys.argv[1:] if argv is None else argv), run,
                   check=lambda cfg: require_values(cfg, ["input", *STAGES]))
 
 
