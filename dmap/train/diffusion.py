@@ -9,7 +9,9 @@ Objectives:
   (``DESIGN.md`` section 7).
 
 The dataset yields dicts ``{"x0": (C, H, W), "cond": (Cc, H, W) optional, "category": int optional,
-"loss_mask": (1 or C, H, W) optional}``; ``loss_mask`` weights the per-pixel squared error.
+"loss_mask": (1 or C, H, W) optional}``; ``loss_mask`` weights the per-pixel squared error (a
+regression target's pixels of weight 0 are left out; the epsilon objective gives every pixel at
+least weight 1, since the noise of every pixel is needed at sampling time).
 
 Layout of ``out_dir``::
 
@@ -204,6 +206,11 @@ def _loss(model: DenoiserModel, batch: dict[str, torch.Tensor], cfg: TrainConfig
     if weight is None:
         return err.mean()
     weight = weight.to(device, torch.float32).expand_as(err)
+    if cfg.objective == "epsilon":
+        # the noise of every pixel must be learned, also where the target does not matter (a normal
+        # outside the garment): the sampler feeds the whole x_t back to the network, so a pixel
+        # left out of the loss would drift and corrupt the rest. The mask only raises weights.
+        weight = weight.clamp_min(1.0)
     return (err * weight).sum() / weight.sum().clamp_min(1.0)
 
 

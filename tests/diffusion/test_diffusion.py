@@ -408,3 +408,30 @@ class TestTraining:
         with pytest.raises(ValueError, match="in_channels == 0"):
             train_diffusion(data, tiny_config(cond_channels=3), TrainConfig(steps=1, objective="regression"),
                             tmp_path / "x")
+
+
+@pytest.mark.parametrize("objective", ["epsilon", "regression"])
+def test_a_loss_mask_never_leaves_a_pixel_out_of_the_noise_loss(objective):
+    """A regression target's pixels of weight 0 do not count; the epsilon objective learns the noise
+    of every pixel (the sampler feeds all of x_t back), so zeros there count with weight 1."""
+    from dmap.train.diffusion import _loss
+
+    cfg_unet = UNetConfig(in_channels=0 if objective == "regression" else 2, out_channels=2, cond_channels=1,
+                          sample_size=(8, 8), block_out_channels=(8, 8), layers_per_block=1, attention_levels=0,
+                          norm_num_groups=4, attention_head_dim=4, num_class_embeds=None)
+    model = DenoiserModel(cfg_unet)
+    x0 = torch.randn(2, 2, 8, 8)
+    cond = torch.randn(2, 1, 8, 8)
+    inside = torch.zeros(2, 2, 8, 8)
+    inside[..., :4] = 1.0  # the left half matters
+    cfg = TrainConfig(objective=objective, steps=1)
+    schedule = NoiseSchedule() if objective == "epsilon" else None
+    base = {"x0": x0, "cond": cond}
+    masked = _loss(model, {**base, "loss_mask": inside}, cfg, schedule, torch.Generator().manual_seed(0), "cpu")
+    whole = _loss(model, base, cfg, schedule, torch.Generator().manual_seed(0), "cpu")
+    if objective == "epsilon":
+        assert torch.isclose(masked, whole)  # weights 0 became 1: every pixel counts
+    else:
+        with torch.no_grad():
+            err = (model(None, torch.zeros(2, dtype=torch.long), cond) - x0).square()
+        assert torch.isclose(masked, err[..., :4].mean(), rtol=1e-4) and not torch.isclose(masked, whole)
