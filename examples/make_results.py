@@ -92,7 +92,8 @@ LEARNED_ROWS = [
      ["garment_prior=nearest_fill", "garment_prior.rest_from=isp"]),
     ("Learned mapping: ISP baseline, the ISP-fitted rest garment skinned to the body (experiment=isp_only)",
      ["experiment=isp_only"]),
-    ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
+    # ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
+    # measured on 3 garments per category only (the notes below); it costs the most and stays behind
 ]
 """Rows of the paper's synthetic protocol: ground-truth front normals and body, the shipped back-normal
 and mapping networks (the defaults)."""
@@ -105,8 +106,8 @@ DIFFUSION = ["--back-normals", "runs/mapping-diffusion/back_normals", "--mapping
 
 IMAGE_MODEL_ROWS = [
     ("Image models on the validation split: regression (the shipped mapping-v1)", "val", "image_models_val.json", []),
-    ("Image models on the validation split: diffusion (warm-started from the regression weights, 300 steps)",
-     "val", "image_models_diffusion_val.json", DIFFUSION),
+    # ("Image models on the validation split: diffusion", "val", "image_models_diffusion_val.json", DIFFUSION),
+    # comes back when the diffusion variants are trained with the corrected loss (docs/mapping.md)
     ("Image models on the test split: regression (the shipped mapping-v1, the default)", "test",
      "image_models_test.json", []),
 ]
