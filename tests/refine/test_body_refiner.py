@@ -18,24 +18,10 @@ from dmap.errors import ConfigError, InputError, NumericalError
 from dmap.io import load_context
 from dmap.refine.body import TERMS, AnnyBody, body_errors, perturb_body, refine_body, render_body
 from dmap.refine.settings import BodyRefineSettings
-from dmap.registry import build_registry
 from dmap.testing import oracle_pipeline
 from dmap.types import BodyEstimate, Observations
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "synth"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def registry():
-    return build_registry(autoload=False)
 
 
 @pytest.fixture(scope="module")

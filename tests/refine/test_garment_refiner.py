@@ -21,7 +21,6 @@ from dmap.physics import drape_quality
 from dmap.refine.garment import pattern_rest_state, refine_garment
 from dmap.refine.losses import ImageLosses, uv_map_weights
 from dmap.refine.settings import GarmentRefinerSettings
-from dmap.registry import build_registry
 from dmap.testing import oracle_pipeline
 from dmap.types import GarmentEstimate, PosedGarment
 
@@ -42,19 +41,6 @@ def _perturbed(garment: GarmentEstimate, amplitude: float = 0.02, noise: float =
     moved = v + amplitude * smooth + np.random.default_rng(0).normal(0.0, noise, v.shape)
     mesh = dataclasses.replace(garment.posed.mesh, vertices=moved.astype(np.float32))
     return GarmentEstimate(garment.rest, PosedGarment(mesh))
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def registry():
-    return build_registry(autoload=False)
 
 
 @pytest.fixture(scope="module", params=["shirt"])
