@@ -48,7 +48,8 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
         posed: ``(V, 3)`` the garment the refinement starts from, with ``trust``: a face that it
             stretches or compresses by more than ``trust`` (an edge ``|l / l_rest - 1|``) keeps its
             triangle on ``posed`` as its rest shape in the strain term (the pattern does not
-            describe it); ``None`` or ``trust <= 0``: every face keeps its pattern triangle.
+            describe it), unless ``posed`` collapses it (area <= 1e-12 m^2), which leaves it out of
+            the strain term; ``None`` or ``trust <= 0``: every face keeps its pattern triangle.
         trust: see ``posed``.
         material: the fabric (SNUG's by default).
 
@@ -74,6 +75,11 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
         corners = np.asarray(posed, np.float64)[welded]
         posed_length = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)
         untrusted = np.abs(posed_length / np.maximum(pattern_length, 1e-12) - 1.0).max(1) > trust
+        # A face that the posed garment collapses has no rest shape of its own: no strain term.
+        posed_area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+        collapsed = untrusted & (posed_area <= 1e-12)
+        keep &= torch.as_tensor(~collapsed)
+        untrusted &= ~collapsed
         if untrusted.any():
             with warnings.catch_warnings():  # only its triangles are used, not its edges' bending
                 warnings.simplefilter("ignore", UserWarning)

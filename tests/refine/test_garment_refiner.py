@@ -187,3 +187,20 @@ def test_the_plugin_composes_from_the_hydra_config_and_is_no_default(registry):
     with pytest.raises(ConfigError, match="garment_refiner.vertices.iterations=-1 must be >= 0"):
         Pipeline.from_config(compose("reconstruct", ["garment_refiner=displacement_field",
                                                      "garment_refiner.vertices.iterations=-1"], registry), registry)
+
+
+def test_a_face_the_posed_garment_collapses_gets_no_strain_term(case):
+    # an untrusted face (posed far from its pattern) takes its posed triangle as rest shape, unless
+    # the posed garment collapses it: then it is left out instead of failing the whole refinement
+    _, _, truth, _ = case
+    mesh = truth.rest.mesh
+    posed = np.asarray(truth.posed.mesh.vertices, np.float64).copy()
+    welded = np.asarray(mesh.mesh_faces)
+    a, b, c = welded[0]
+    posed[c] = 0.5 * (posed[a] + posed[b])  # face 0 now has zero area (and its edges change length)
+    _, all_faces = pattern_rest_state(mesh, 0.0)
+    _, strain_rest = pattern_rest_state(mesh, 0.0, posed, trust=0.03)
+    kept = {tuple(f) for f in strain_rest.faces.tolist()}
+    assert tuple(welded[0]) not in kept
+    assert len(strain_rest.faces) < len(all_faces.faces)
+    assert torch.isfinite(strain_rest.rest_inv).all()
