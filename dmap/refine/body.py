@@ -232,8 +232,12 @@ class BodyRefinement:
         body: the refined body estimate (S and D^b rendered anew).
         diagnostics: ``timings`` (seconds), ``losses`` (every term at the start and the end),
             ``history`` (the objective per iteration), ``clothed_parts`` (the parts the mask term
-            keeps inside the garment), ``wrapped_pixels`` (the coverage term's pixels) and
-            ``keypoints`` (``"observed"`` or ``"own"``).
+            keeps inside the garment), ``wrapped_pixels`` (the coverage term's pixels),
+            ``keypoints`` (``"observed"`` or ``"own"``) and ``kept_iteration``: the body returned is
+            the one of the lowest objective seen (the last iteration's, ``iterations``, unless the
+            objective rose; the terms are recomputed against the current body every
+            ``visibility_every`` iterations, so Adam can climb, and a start that was already right,
+            such as a ground-truth body, must not be lost).
     """
 
     body: BodyEstimate
@@ -389,6 +393,7 @@ def refine_body(observations: Observations, settings: BodyRefineSettings | None 
                                    "wrapped_pixels": int(objective.wrapped.sum()),
                                    "keypoints": objective.keypoint_source}
     good = (anny.shape0.numpy().copy(), anny.pose0.numpy().copy(), np.asarray(body.vertices, np.float32).copy())
+    best: tuple = (float("inf"), -1)  # the lowest objective seen: (value, iteration, shape, pose, vertices, translation)
     bar = tqdm(range(settings.iterations), desc="body refiner", disable=not settings.progress, leave=False)
     for it in bar:
         if it % settings.visibility_every == 0:
@@ -410,6 +415,8 @@ def refine_body(observations: Observations, settings: BodyRefineSettings | None 
             error.last_good = body_of(*good)  # type: ignore[attr-defined]
             raise error
         good = (shape.detach().numpy().copy(), pose.detach().numpy().copy(), x.detach().numpy().copy())
+        if value < best[0]:
+            best = (value, it, *good, translation.detach().numpy().copy())
         total.backward()
         optimiser.step()
         diagnostics["history"].append(value)
@@ -428,7 +435,13 @@ def refine_body(observations: Observations, settings: BodyRefineSettings | None 
         raise error
     diagnostics["losses"].setdefault("start", {k: float(t) for k, t in terms.items()} | {"total": float(total)})
     diagnostics["losses"]["end"] = {k: float(t) for k, t in terms.items()} | {"total": float(total)}
-    diagnostics["translation"] = translation.detach().numpy().tolist()
-    refined = body_of(shape.numpy(), pose.detach().numpy(), x.numpy())
+    shape_out, pose_out, x_out = shape.numpy(), pose.detach().numpy(), x.numpy()
+    translation_out = translation.detach().numpy()
+    diagnostics["kept_iteration"] = settings.iterations
+    if best[0] < float(total):  # Adam climbed: the objective moves as visibility is recomputed
+        _, diagnostics["kept_iteration"], shape_out, pose_out, x_out, translation_out = best
+        diagnostics["losses"]["kept"] = {"total": best[0]}
+    diagnostics["translation"] = np.asarray(translation_out).tolist()
+    refined = body_of(shape_out, pose_out, x_out)
     diagnostics["timings"]["total"] = time.perf_counter() - start
     return BodyRefinement(refined, diagnostics)

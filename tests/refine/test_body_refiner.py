@@ -202,3 +202,13 @@ def test_the_plugin_composes_from_the_hydra_config_and_is_no_default(registry):
     estimated = result.observations.body
     assert result.body is not estimated and result.body.vertices.shape == estimated.vertices.shape
     assert body_errors(result.body, estimated)["vertex_cm"] < 2.0  # the true body stays near the true body
+
+
+def test_the_body_of_the_lowest_objective_is_kept_when_adam_climbs(case):
+    # from the true body, steps far too large make the objective rise: the start is kept, not the last step
+    observations, _ = case
+    result = refine_body(observations, BodyRefineSettings(iterations=8, pose_lr=0.3, max_step=10.0))
+    losses = result.diagnostics["losses"]
+    assert losses["kept"]["total"] < losses["end"]["total"]
+    assert result.diagnostics["kept_iteration"] < 8
+    assert body_errors(result.body, observations.body)["vertex_cm"] < 1.0
