@@ -36,6 +36,16 @@ IMAGE_TERMS = ("mask", "coverage", "depth", "normal", "uv", "uv_map")
 PHYSICS_TERMS = ("strain", "bending", "gravity", "collision")
 
 
+def _smallest_angle(tri: np.ndarray) -> np.ndarray:
+    """``(F,)`` smallest corner angle in degrees of ``(F, 3, D)`` triangles."""
+    angles = []
+    for k in range(3):
+        a, b = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
+        cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return np.min(angles, 0)
+
+
 def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: np.ndarray | None = None,
                        trust: float = 0.0, material: Material | None = None) -> tuple[RestState, RestState]:
     """The rest state of a garment's flat pattern, and the one of the strain term.
@@ -48,8 +58,8 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
         posed: ``(V, 3)`` the garment the refinement starts from, with ``trust``: a face that it
             stretches or compresses by more than ``trust`` (an edge ``|l / l_rest - 1|``) keeps its
             triangle on ``posed`` as its rest shape in the strain term (the pattern does not
-            describe it), unless ``posed`` collapses it (area <= 1e-12 m^2), which leaves it out of
-            the strain term; ``None`` or ``trust <= 0``: every face keeps its pattern triangle.
+            describe it), unless ``posed`` collapses it (no area, or a smallest angle under
+            ``sliver_angle``, at least 1 degree), which leaves it out of the strain term; ``None`` or ``trust <= 0``: every face keeps its pattern triangle.
         trust: see ``posed``.
         material: the fabric (SNUG's by default).
 
@@ -62,12 +72,7 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
     faces = np.asarray(mesh.faces, np.int64)
     rest = RestState.from_panels(positions, faces, mesh.vertex_of_panel, material, num_vertices=len(mesh.vertices))
     tri = positions[faces]
-    angles = []
-    for k in range(3):
-        a, b = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
-        cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
-        angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-    keep = torch.as_tensor(np.min(angles, 0) >= sliver_angle)
+    keep = torch.as_tensor(_smallest_angle(tri) >= sliver_angle)
     rest_inv, face_area = rest.rest_inv.clone(), rest.face_area.clone()
     if posed is not None and trust > 0:
         welded = np.asarray(mesh.mesh_faces, np.int64)
@@ -75,9 +80,10 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
         corners = np.asarray(posed, np.float64)[welded]
         posed_length = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)
         untrusted = np.abs(posed_length / np.maximum(pattern_length, 1e-12) - 1.0).max(1) > trust
-        # A face that the posed garment collapses has no rest shape of its own: no strain term.
+        # A face that the posed garment collapses (to a sliver: its smallest angle under sliver_angle,
+        # or no area) has no usable rest shape of its own: no strain term.
         posed_area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-        collapsed = untrusted & (posed_area <= 1e-12)
+        collapsed = untrusted & ((posed_area <= 1e-12) | (_smallest_angle(corners) < max(sliver_angle, 1.0)))
         keep &= torch.as_tensor(~collapsed)
         untrusted &= ~collapsed
         if untrusted.any():
