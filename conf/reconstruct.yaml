@@ -5,8 +5,10 @@
 # The defaults are the paper's synthetic protocol with dmap's best measured settings: front normals,
 # body and mask from the sample (oracles until the photo front end lands), back normals and the
 # mapping from the shipped networks run by onnxruntime, the DISP prior started from the skinned ISP
-# garment (docs/results.md). experiment=ground_truth_mapping puts the oracles back for the
-# learned stages (the upper bound); garment_prior=disp is the paper's completion from noise.
+# garment (docs/results.md), then the body refinement and the garment refinement (displacement
+# field, then free vertices; docs/refinement.md). experiment=ground_truth_mapping puts the oracles
+# back for the learned stages (the upper bound); experiment=no_refine stops at the prior;
+# experiment=paper runs the paper's own choices (completion from noise, the authors' step counts).
 defaults:
   - paths: default
   - pipeline: default
@@ -17,8 +19,8 @@ defaults:
   - back_normal_model: onnx
   - mapping_model: onnx
   - garment_prior: disp_from_skinned
-  - body_refiner: none
-  - garment_refiner: none
+  - body_refiner: anny_fit
+  - garment_refiner: displacement_field
   - _self_
   - experiment: null
 

@@ -78,7 +78,28 @@ def test_no_refine_is_the_ablation_without_refinement():
 
 
 def test_expected_experiments_exist():
-    assert {"full", "no_refine", "front_normal_only", "ground_truth_mapping"} <= set(EXPERIMENTS)
+    assert {"full", "no_refine", "ndf_only", "vertex_only", "front_normal_only", "isp_only", "paper",
+            "ground_truth_mapping"} <= set(EXPERIMENTS)
+
+
+def test_the_defaults_are_the_whole_method_and_the_ablations_switch_one_phase_off():
+    base = compose("reconstruct", [], REGISTRY)
+    assert (base.body_refiner.name, base.garment_refiner.name) == ("anny_fit", "displacement_field")
+    full = compose("reconstruct", ["experiment=full"], REGISTRY)
+    assert all(full[key] == base[key] for key in STAGES)  # the overlay changes no stage
+    ndf = compose("reconstruct", ["experiment=ndf_only"], REGISTRY).garment_refiner
+    vertices = compose("reconstruct", ["experiment=vertex_only"], REGISTRY).garment_refiner
+    assert (ndf.ndf.enabled, ndf.vertices.enabled) == (True, False)
+    assert (vertices.ndf.enabled, vertices.vertices.enabled) == (False, True)
+
+
+def test_the_paper_experiment_is_the_authors_schedule():
+    cfg = compose("reconstruct", ["experiment=paper"], REGISTRY)
+    prior = cfg.garment_prior
+    assert (prior.start.kind, prior.sampler.kind, prior.sampler.num_steps) == ("noise", "ddpm", 1000)
+    assert (prior.guidance.mode, prior.keep_observed, prior.carving.cut) == ("exact", False, 0.0)
+    assert (cfg.garment_refiner.ndf.iterations, cfg.garment_refiner.vertices.iterations) == (2000, 200)
+    assert cfg.body_refiner.name == "anny_fit"
 
 
 def test_a_preset_is_its_plugin_with_other_settings():

@@ -190,12 +190,12 @@ def test_settings_are_checked_in_one_line():
         AnnyFitRefinerConfig(iterations=-1)
 
 
-def test_the_plugin_composes_from_the_hydra_config_and_is_no_default(registry):
+def test_the_plugin_is_the_default_and_composes_from_the_hydra_config(registry):
     from dmap.cli.config import compose
     from dmap.pipeline import Pipeline
 
-    assert compose("reconstruct", registry=registry).body_refiner.name == "none"
-    cfg = compose("reconstruct", ["experiment=ground_truth_mapping", "garment_prior=oracle", "body_refiner=anny_fit",
+    assert compose("reconstruct", registry=registry).body_refiner.name == "anny_fit"
+    cfg = compose("reconstruct", ["experiment=ground_truth_mapping", "garment_prior=oracle", "garment_refiner=none",
                                   "body_refiner.iterations=5", "body_refiner.threads=1"], registry=registry)
     pipeline = Pipeline.from_config(cfg, registry)
     result = pipeline.run(load_context(FIXTURE / "shirt" / "000000.npz"))

@@ -170,13 +170,14 @@ def test_settings_are_checked_in_one_line():
         GarmentRefinerSettings(weights={"depth": -1.0})
 
 
-def test_the_plugin_composes_from_the_hydra_config_and_is_no_default(registry):
+def test_the_plugin_is_the_default_and_composes_from_the_hydra_config(registry):
     from dmap.cli.config import compose
     from dmap.pipeline import Pipeline
 
-    assert compose("reconstruct", registry=registry).garment_refiner.name == "none"
-    cfg = compose("reconstruct", ["experiment=ground_truth_mapping", "garment_prior=oracle",
-                                  "garment_refiner=displacement_field", "garment_refiner.ndf.iterations=10",
+    assert compose("reconstruct", registry=registry).garment_refiner.name == "displacement_field"
+    assert compose("reconstruct", ["experiment=no_refine"], registry=registry).garment_refiner.name == "none"
+    cfg = compose("reconstruct", ["experiment=ground_truth_mapping", "garment_prior=oracle", "body_refiner=none",
+                                  "garment_refiner.ndf.iterations=10",
                                   "garment_refiner.vertices.iterations=10", "garment_refiner.threads=1"],
                   registry=registry)
     pipeline = Pipeline.from_config(cfg, registry)

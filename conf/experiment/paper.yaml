@@ -1,0 +1,31 @@
+# @package _global_
+# The paper's own choices, so that dmap's defaults can be compared with them (docs/results.md,
+# docs/benchmarks.md). The paper's text gives no step or iteration counts; these are the authors'
+# released code (github.com/liren2515/DMap, scripts/step4_uv_inpainting.py and
+# utils/optimization_cloth.py):
+# - DISP completion from pure noise (garment_prior=disp, not dmap's skinned start), 1000 DDPM steps
+#   with guidance through the network's Jacobian and a constant step size, the UV prior in torch;
+#   no data consistency, no carving, the 64 grid (all off in garment_prior=disp);
+# - the displacement field as a 3 x 256 MLP for 2000 Adam steps at lr 1e-3, then 200 free-vertex
+#   steps at lr 1e-4.
+# dmap's loss terms and weights stay (docs/refinement.md says where they differ from the code's).
+defaults:
+  - override /garment_prior: disp
+
+garment_prior:
+  sampler:
+    kind: ddpm
+    num_steps: 1000
+  guidance:
+    mode: exact
+    rho_schedule: constant
+
+garment_refiner:
+  ndf:
+    iterations: 2000
+    lr: 0.001
+    hidden: 256
+    layers: 3
+  vertices:
+    iterations: 200
+    lr: 0.0001
