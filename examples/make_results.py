@@ -34,7 +34,11 @@ NO_CARVING = ["garment_prior.carving.distance=0", "garment_prior.latent_fit.hing
 
 GROUND_TRUTH_MAPPING = ["back_normal_model=oracle", "mapping_model=oracle"]
 """The ground-truth mapping protocol (``experiment=ground_truth_mapping``, spelled out so that a row
-can name its own experiment): every observation from the sample, the prior measured alone."""
+can name its own experiment): every observation from the sample."""
+
+NO_REFINE = ["body_refiner=none", "garment_refiner=none"]
+"""``experiment=no_refine`` spelled out, for rows that name another experiment: the prior (or a
+baseline) measured alone."""
 
 _GROUND_TRUTH_ROWS = [
     ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
@@ -87,19 +91,30 @@ _GROUND_TRUTH_ROWS = [
 ]
 
 LEARNED_ROWS = [
-    ("Learned mapping: DISP prior started from the skinned ISP rest garment (the defaults of dmap-reconstruct)", []),
+    ("Learned mapping: the whole method, DISP prior then body and garment refinement (the defaults of dmap-reconstruct)",
+     []),
+    ("Learned mapping: DISP prior started from the skinned ISP rest garment, no refinement (experiment=no_refine)",
+     ["experiment=no_refine"]),
     ("Learned mapping: nearest-neighbour fill of U~ in the ISP-fitted pattern (baseline)",
-     ["garment_prior=nearest_fill", "garment_prior.rest_from=isp"]),
+     ["garment_prior=nearest_fill", "garment_prior.rest_from=isp", *NO_REFINE]),
     ("Learned mapping: ISP baseline, the ISP-fitted rest garment skinned to the body (experiment=isp_only)",
      ["experiment=isp_only"]),
+    ("Learned mapping, ablation: displacement field only (experiment=ndf_only, Fig. 8d)", ["experiment=ndf_only"]),
+    ("Learned mapping, ablation: free vertices only (experiment=vertex_only, Fig. 8e)", ["experiment=vertex_only"]),
+    # ("Learned mapping, ablation: front view only, with refinement (experiment=front_normal_only, Fig. 8f)",
+    #  ["experiment=front_normal_only"]),
+    # ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
+    # not measured yet: each costs a test-split run that these two cores had no time for (the paper's
+    # schedule takes minutes per garment, benchmarks/reconstruct.py)
     # ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
     # measured on 3 garments per category only (the notes below); it costs the most and stays behind
 ]
 """Rows of the paper's synthetic protocol: ground-truth front normals and body, the shipped back-normal
 and mapping networks (the defaults)."""
 
-WHOLE_SPLIT = {LEARNED_ROWS[0][0], LEARNED_ROWS[1][0], LEARNED_ROWS[2][0]}
-"""The main rows: always on every garment of the split, whatever ``--per-category`` says."""
+WHOLE_SPLIT = {title for title, _ in LEARNED_ROWS[:4]}
+"""The main rows (the whole method, the prior alone and the two baselines): always on every garment of
+the split, whatever ``--per-category`` says."""
 
 DIFFUSION = ["--back-normals", "runs/mapping-diffusion/back_normals", "--mapping", "runs/mapping-diffusion/mapping"]
 """The diffusion variants: a local bundle (``docs/mapping.md`` says how it is made; not shipped)."""
@@ -117,7 +132,10 @@ validation split, which chooses the default; the default is reported on the test
 file, or one whose title ``--only`` names, is measured again (a variant whose weights are not here is
 skipped)."""
 
-CONFIGS = [(title, [*GROUND_TRUTH_MAPPING, *overrides]) for title, overrides in _GROUND_TRUTH_ROWS] + LEARNED_ROWS
+CONFIGS = [(title, [*GROUND_TRUTH_MAPPING, *overrides, *([] if "experiment=isp_only" in overrides else NO_REFINE)])
+           for title, overrides in _GROUND_TRUTH_ROWS] + LEARNED_ROWS
+"""Every row; the ground-truth-mapping rows measure the prior alone (no refinement), as they did
+before refinement became the default."""
 
 
 def main() -> None:
