@@ -2,13 +2,15 @@
 
 Two steps, so the slow prior runs once::
 
-    python -m dmap.refine.measure priors  OUT [--per-category 3]   # the DISP prior's garments, cached
+    python -m dmap.refine.measure priors  OUT [--per-category 3] [--protocol learned]  # the prior's garments, cached
     python -m dmap.refine.measure refine  OUT [KEY=VALUE ...] [--name NAME]  # refine, score before and after
 
-The prior is the ground-truth-mapping protocol with the default garment prior
-(``experiment=ground_truth_mapping``: every observation from the sample, the garment from
-``garment_prior=disp_from_skinned``); ``KEY=VALUE`` overrides a refiner setting
-(``ndf.iterations=100``). Scores are :func:`dmap.evaluate.score`.
+The prior is the default garment prior (``garment_prior=disp_from_skinned``) without refinement, on
+the observations of a protocol: ``ground_truth`` (default; ``experiment=ground_truth_mapping``,
+every observation from the sample) or ``learned`` (the defaults: ground-truth front normals and body,
+the shipped back-normal and mapping networks). ``KEY=VALUE`` overrides a garment-refiner setting
+(``ndf.iterations=100``); the body is the observations' (the body refiner is not run). Scores are
+:func:`dmap.evaluate.score`.
 """
 
 from __future__ import annotations
@@ -23,7 +25,13 @@ from typing import Any, Sequence
 __all__ = ["cache_priors", "refine_cached", "main"]
 
 
-def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, split: str = "val") -> list[Path]:
+PROTOCOLS = {"ground_truth": ["experiment=ground_truth_mapping", "body_refiner=none", "garment_refiner=none"],
+             "learned": ["experiment=no_refine"]}
+"""The overrides of each protocol's prior run (refinement off: it is what is measured)."""
+
+
+def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, split: str = "val",
+                 protocol: str = "ground_truth") -> list[Path]:
     """Run the prior on the first ``per_category`` garments of each category and pickle the results.
 
     Returns:
@@ -35,7 +43,7 @@ def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, spl
     from dmap.train.data import select_samples
 
     out.mkdir(parents=True, exist_ok=True)
-    cfg = compose("reconstruct", ["experiment=ground_truth_mapping"])
+    cfg = compose("reconstruct", PROTOCOLS[protocol])
     pipeline = Pipeline.from_config(cfg)
     samples = select_samples(data, split=split)
     taken: dict[str, int] = {}
@@ -108,13 +116,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--per-category", type=int, default=3)
     parser.add_argument("--data", default="data/synth")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--protocol", choices=sorted(PROTOCOLS), default="ground_truth",
+                        help="the observations of the cached priors (priors step)")
     parser.add_argument("--name", default="refine", help="the results file, OUT/<name>.json")
     args = parser.parse_args(argv)
     import torch
 
     torch.set_num_threads(args.threads)
     if args.step == "priors":
-        cache_priors(args.out, args.data, args.per_category)
+        cache_priors(args.out, args.data, args.per_category, protocol=args.protocol)
     else:
         refine_cached(args.out, args.overrides, args.name)
 
