@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+from typing import Iterator
+
 from dmap.errors import ConfigError
 
 __all__ = ["set_threads", "torch_device"]
@@ -31,3 +34,21 @@ def torch_device(name: str, key: str = "garment_prior.device") -> str:
     if name == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"{key}=cuda but torch sees no CUDA device; use device=cpu or auto")
     return name
+
+
+@contextmanager
+def deterministic_algorithms() -> Iterator[None]:
+    """Run the block with ``torch.use_deterministic_algorithms(True)``, then restore the setting.
+
+    With more than one thread some CPU scatter/index-add kernels sum in a varying order; over a
+    hundred optimiser steps that grows to millimetres, so two runs of a refiner would differ.
+    """
+    import torch
+
+    before = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before, warn_only=warn_only)

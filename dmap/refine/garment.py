@@ -23,6 +23,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from dmap._torch import deterministic_algorithms
 from dmap.errors import InputError, NumericalError
 from dmap.physics import Material, PhysicsLoss, PhysicsWeights, RestState, strain_energy
 from dmap.refine.field import DisplacementField
@@ -193,7 +194,12 @@ def refine_garment(garment: GarmentEstimate, observations: Observations,
         InputError: G and G_rest differ in their vertex count, or there is no camera.
         NumericalError: a phase diverged (``error.last_good`` holds the last finite garment).
     """
-    settings = settings or GarmentRefinerSettings()
+    with deterministic_algorithms():  # two runs give the same garment, whatever the thread count
+        return _refine_garment(garment, observations, settings or GarmentRefinerSettings())
+
+
+def _refine_garment(garment: GarmentEstimate, observations: Observations,
+                    settings: GarmentRefinerSettings) -> GarmentEstimate:
     posed = garment.posed.mesh
     if len(posed.vertices) != len(garment.rest.mesh.vertices):
         raise InputError(f"garment_refiner: G has {len(posed.vertices)} vertices but G_rest has "

@@ -205,3 +205,23 @@ def test_a_face_the_posed_garment_collapses_gets_no_strain_term(case):
     assert tuple(welded[0]) not in kept
     assert len(strain_rest.faces) < len(all_faces.faces)
     assert torch.isfinite(strain_rest.rest_inv).all()
+
+
+
+def test_the_refiner_runs_with_deterministic_kernels_and_restores_the_setting(case, monkeypatch):
+    # multi-threaded CPU scatter kernels sum in a varying order: on a 9k-vertex validation garment
+    # two runs of the defaults differed by 0.6 mm of CD; the refiner runs the deterministic ones
+    import dmap.refine.garment as garment_module
+
+    _, observations, _, start = case
+    seen = []
+    call = garment_module._Objective.__call__
+
+    def recording(self, x):
+        seen.append(torch.are_deterministic_algorithms_enabled())
+        return call(self, x)
+
+    monkeypatch.setattr(garment_module._Objective, "__call__", recording)
+    refine_garment(start, observations, _fast(ndf={"iterations": 3}, vertices={"iterations": 2}))
+    assert seen and all(seen)
+    assert not torch.are_deterministic_algorithms_enabled()
