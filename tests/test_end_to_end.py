@@ -21,11 +21,12 @@ FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 PINNED_EXAMPLE_METRICS = {
     # the main command's result on the shipped example with the shipped weights (image models
     # mapping-v1 and the UV prior of disp-v4 run by onnxruntime, DISP started from the skinned ISP
-    # garment), measured on the 2-core CPU machine with torch 2.13.0 and onnxruntime 1.32
-    "chamfer_cm": 0.9784304274716747,
-    "chamfer_points_cm": 1.1992354086801504,
-    "iou": 0.9912219101123596,
-    "normal_consistency": 0.8957584723892724,
+    # garment, then the body and garment refiners), measured on the 2-core CPU machine with torch
+    # 2.13.0 and onnxruntime 1.32
+    "chamfer_cm": 0.9647154388971468,
+    "chamfer_points_cm": 1.1966256035602472,
+    "iou": 0.989356133310068,
+    "normal_consistency": 0.8989487667478133,
 }
 
 
@@ -40,10 +41,12 @@ def test_main_job_reconstructs_the_shipped_example(tmp_path, cli_env):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["category"] == "skirt"
     # front normals and body from the sample, back normals and mapping from the shipped networks
-    # (ONNX, exported into the cache on first use), the garment from the shipped DISP prior
-    # (docs/results.md has the test split). The metrics are pinned: a change of a result fails here.
+    # (ONNX, exported into the cache on first use), the garment from the shipped DISP prior, refined
+    # with the body (docs/results.md has the test split). The metrics are pinned: a change of a
+    # result fails here.
     config = (out / "config.yaml").read_text()
     assert "name: disp" in config and config.count("name: onnx") == 2 and "denoiser: onnx" in config and "kind: skinned_rest" in config
+    assert "name: anny_fit" in config and "name: displacement_field" in config
     assert summary["metrics"] == pytest.approx(PINNED_EXAMPLE_METRICS, abs=1e-5), summary["metrics"]
     obj = (out / "garment.obj").read_text().splitlines()
     assert sum(line.startswith("v ") for line in obj) == summary["num_vertices"]
