@@ -2,8 +2,9 @@
 
 1. **latent fit** -- Eq. (z): the ISP latent ``z*`` whose panels cover ``M~`` tightly; its SDF on the
    UV-map cells gives the complete panel mask ``M`` (``dmap.isp.fit.fit_latent_to_mask``);
-2. **rest mesh** -- ``G_rest``: the regular UV grid clipped by the SDF of ``z*``, sewn by the label
-   field and lifted to 3D by the atlas ``A_Phi`` (``dmap.isp.meshing.rest_garment_from_latent``);
+2. **rest mesh** -- ``G_rest``: the regular UV grid clipped by the SDF of ``z*`` (or, with
+   ``meshing=outline``, its outline re-meshed by ``triangle``), sewn by the label field and lifted
+   to 3D by the atlas ``A_Phi`` (``dmap.isp.meshing.rest_garment_from_latent``);
    steps 1-2 are :func:`fit_rest`;
 3. **UV completion** -- ``U^``: reverse diffusion of ``epsilon_theta`` steered towards ``U~`` (on
    ``M~``) and ``M`` (:func:`complete`, :func:`dmap.disp.completion.complete_uv_map`); optionally
@@ -34,8 +35,8 @@ from dmap.errors import InputError, NumericalError
 from dmap.isp.settings import LatentFitConfig
 
 __all__ = ["STEP_NAMES", "DISPFit", "check_inputs", "rest_anchor", "fit_rest", "rest_garment", "rest_from_fit",
-           "mesh_pattern", "complete", "carve", "cut", "fit", "silhouette_distance", "outside",
-           "skinned_rest_map"]
+           "mesh_options", "mesh_pattern", "unpinch", "complete", "carve", "cut", "fit", "silhouette_distance",
+           "outside", "skinned_rest_map"]
 
 STEP_NAMES = ("latent_fit", "rest_mesh", "uv_completion", "posed_mesh")
 """Keys of :attr:`DISPFit.timings`, the four steps of the module docstring (plus ``"skinned_rest"``,
@@ -96,8 +97,17 @@ def rest_anchor(isp: ISPWeights, category: str, body: Any) -> Any:
     return rest_anchor_point(getattr(body, "params", None), category)
 
 
-def mesh_pattern(isp: ISPWeights, z: Any, category: str, grid_resolution: int, anchor: Any, cut: Any = None) -> Any:
+def mesh_options(settings: DISPSettings) -> dict:
+    """The meshing settings of ``settings`` as keyword arguments of :func:`mesh_pattern`."""
+    return {"meshing": str(settings.meshing), "edge_length": float(settings.edge_length)}
+
+
+def mesh_pattern(isp: ISPWeights, z: Any, category: str, grid_resolution: int, anchor: Any, cut: Any = None,
+                 meshing: str = "grid", edge_length: float = 0.0) -> Any:
     """G_rest of the latent ``z`` (``GarmentMeshData``), optionally cut (``rest_garment_from_latent``).
+
+    Args:
+        meshing, edge_length: ``DISPSettings.meshing`` and ``edge_length`` (0 = one grid cell).
 
     Raises:
         NumericalError: the pattern cannot be meshed.
@@ -106,19 +116,35 @@ def mesh_pattern(isp: ISPWeights, z: Any, category: str, grid_resolution: int, a
 
     model, isp_category = isp.model(category)
     try:
-        return rest_garment_from_latent(model, z, isp_category, int(grid_resolution), anchor=anchor,
-                                        cut=cut).to_mesh_data(category)
+        return rest_garment_from_latent(model, z, isp_category, int(grid_resolution), anchor=anchor, cut=cut,
+                                        meshing=str(meshing),
+                                        edge_length=float(edge_length) or None).to_mesh_data(category)
     except ValueError as exc:
         raise NumericalError(f"DISP could not mesh the fitted pattern ({exc}); raise "
                              "garment_prior.grid_resolution or lower garment_prior.latent_fit.lambda_area") from None
 
 
+def unpinch(mesh: Any) -> Any:
+    """``mesh`` (``GarmentMeshData``) with a vertex of its own for each fan of faces around a bow-tie
+    vertex (``dmap.isp.meshing.split_pinched_vertices``); the same mesh when it has none."""
+    from dmap.isp.meshing import split_pinched_vertices
+    from dmap.types import GarmentMeshData
+
+    faces, vop, panel_source, vertex_source = split_pinched_vertices(mesh.faces, mesh.vertex_of_panel)
+    if len(vertex_source) == len(mesh.vertices):
+        return mesh
+    return GarmentMeshData(category=mesh.category, vertices=np.asarray(mesh.vertices)[vertex_source],
+                           panel_uv=np.asarray(mesh.panel_uv)[panel_source],
+                           panel_side=np.asarray(mesh.panel_side)[panel_source], faces=faces, vertex_of_panel=vop)
+
+
 def rest_from_fit(isp: ISPWeights, fitted: Any, category: str, grid_resolution: int, anchor: Any,
-                  timings: dict | None = None) -> Any:
+                  timings: dict | None = None, meshing: str = "grid", edge_length: float = 0.0) -> Any:
     """Checks a latent fit (``LatentFitResult``) and meshes its pattern into ``RestGarment(z*, M, G_rest)``.
 
     Args:
         timings: if given, receives the seconds of ``rest_mesh``.
+        meshing, edge_length: as :func:`mesh_pattern`.
 
     Raises:
         NumericalError: NaN in the latent, an empty panel, or a pattern that cannot be meshed.
@@ -136,7 +162,7 @@ def rest_from_fit(isp: ISPWeights, fitted: Any, category: str, grid_resolution: 
         raise NumericalError(f"the DISP latent fit left the {empty[0]} panel empty; lower "
                              "garment_prior.latent_fit.lambda_area or check the partial mask")
     t0 = time.perf_counter()
-    rest_mesh = mesh_pattern(isp, z, category, grid_resolution, anchor)
+    rest_mesh = mesh_pattern(isp, z, category, grid_resolution, anchor, meshing=meshing, edge_length=edge_length)
     if timings is not None:
         timings["rest_mesh"] = time.perf_counter() - t0
     latent = z.detach().cpu().numpy().astype(np.float32).reshape(-1)
@@ -144,7 +170,7 @@ def rest_from_fit(isp: ISPWeights, fitted: Any, category: str, grid_resolution: 
 
 
 def fit_rest(isp: ISPWeights, partial: Any, category: str, latent_fit: LatentFitConfig, grid_resolution: int,
-             anchor: Any = None, timings: dict | None = None) -> Any:
+             anchor: Any = None, timings: dict | None = None, meshing: str = "grid", edge_length: float = 0.0) -> Any:
     """Steps 1-2: z* by Eq. (z) from M~, the complete panel mask M and G_rest.
 
     Args:
@@ -155,6 +181,7 @@ def fit_rest(isp: ISPWeights, partial: Any, category: str, latent_fit: LatentFit
         grid_resolution: cells per side of the meshing grid.
         anchor: the rest anchor point (:func:`rest_anchor`) of an anchored ISP, else ``None``.
         timings: if given, receives the seconds of ``latent_fit`` and ``rest_mesh``.
+        meshing, edge_length: how G_rest is meshed (:func:`mesh_pattern`).
 
     Returns:
         ``RestGarment(z* (D,), M (2, R, R) bool, G_rest)``.
@@ -173,7 +200,7 @@ def fit_rest(isp: ISPWeights, partial: Any, category: str, latent_fit: LatentFit
     fitted = fit_latent_to_mask(model, torch.as_tensor(_mask(partial)), isp_category, latent_fit)
     if timings is not None:
         timings["latent_fit"] = time.perf_counter() - t0
-    return rest_from_fit(isp, fitted, category, grid_resolution, anchor, timings)
+    return rest_from_fit(isp, fitted, category, grid_resolution, anchor, timings, meshing, edge_length)
 
 
 def rest_garment(isp: ISPWeights, partial: Any, category: str, body: Any, settings: DISPSettings | None = None,
@@ -184,8 +211,8 @@ def rest_garment(isp: ISPWeights, partial: Any, category: str, body: Any, settin
     baselines, scripts).
 
     Args:
-        settings: the ``latent_fit`` and ``grid_resolution`` to use (default: ``DISPSettings()``'s,
-            those of the ``disp`` prior).
+        settings: the ``latent_fit``, ``grid_resolution``, ``meshing`` and ``edge_length`` to use
+            (default: ``DISPSettings()``'s, those of the ``disp`` prior).
         timings: if given, receives the seconds of ``latent_fit`` and ``rest_mesh``.
 
     Returns:
@@ -197,7 +224,7 @@ def rest_garment(isp: ISPWeights, partial: Any, category: str, body: Any, settin
     """
     settings = DISPSettings() if settings is None else settings
     return fit_rest(isp, partial, category, settings.latent_fit, settings.grid_resolution,
-                    rest_anchor(isp, category, body), timings)
+                    rest_anchor(isp, category, body), timings, **mesh_options(settings))
 
 
 # ------------------------------------------------------------------------------- free space
@@ -400,7 +427,8 @@ def carve(isp: ISPWeights, settings: DISPSettings, partial: Any, category: str, 
             weight /= 2.0
         if fitted is None:
             break
-        rest = rest_from_fit(isp, fitted, category, settings.grid_resolution, anchor)  # timed as part of "carve"
+        rest = rest_from_fit(isp, fitted, category, settings.grid_resolution, anchor,  # timed as part of "carve"
+                             **mesh_options(settings))
     kept = uv_mask & rest.panel_mask
     if not kept[0].any() or not kept[1].any():
         raise NumericalError("DISP silhouette carving removed a whole panel of the completed map; raise "
@@ -480,7 +508,7 @@ def cut(isp: ISPWeights, settings: DISPSettings, partial: Any, category: str, an
     if not panel_mask[0].any() or not panel_mask[1].any():
         raise NumericalError("the DISP silhouette cut removed a whole panel; raise garment_prior.carving.cut "
                              "or set it to 0")
-    mesh = mesh_pattern(isp, rest.latent, category, g, anchor, cut=cut_field)
+    mesh = mesh_pattern(isp, rest.latent, category, g, anchor, cut=cut_field, **mesh_options(settings))
     uv_mask = uv_mask & panel_mask
     uv_map = np.where(uv_mask[:, None], uv_map, -1.0).astype(np.float32)
     # faces whose centroid on U^ is still out (their corners lie on two parts that are each on
@@ -491,6 +519,8 @@ def cut(isp: ISPWeights, settings: DISPSettings, partial: Any, category: str, an
         spanning = outside(silhouette, torch.from_numpy(centroids)).numpy() > level
     if spanning.any() and not spanning.all():
         mesh = keep_faces(mesh, ~spanning)
+        if str(settings.meshing) == "outline":  # where a dropped strip ends in a point: no bow tie
+            mesh = unpinch(mesh)
     return RestGarment(rest.latent, panel_mask, mesh), uv_map, uv_mask, removed
 
 
@@ -534,7 +564,8 @@ def fit(weights: DISPWeights, settings: DISPSettings, partial: Any, category: st
     timings: dict[str, float] = {}
     check_inputs(w, partial, category)
     anchor = rest_anchor(w.isp, category, body)
-    rest = fit_rest(w.isp, partial, category, settings.latent_fit, settings.grid_resolution, anchor, timings)
+    rest = fit_rest(w.isp, partial, category, settings.latent_fit, settings.grid_resolution, anchor, timings,
+                    **mesh_options(settings))
 
     occluders = body if settings.free_space_occlusion else None
     silhouette = None

@@ -17,7 +17,8 @@ from dmap.diffusion.settings import GuidanceConfig, GuidanceMode, SamplerConfig
 from dmap.errors import ConfigError
 from dmap.isp.settings import LatentFitConfig
 
-__all__ = ["Start", "StartConfig", "OutputMask", "CarvingConfig", "PriorBackend", "DISPSettings", "RestSource"]
+__all__ = ["Start", "StartConfig", "OutputMask", "CarvingConfig", "PriorBackend", "Meshing", "DISPSettings",
+           "RestSource"]
 
 
 class Start(Choice):
@@ -93,7 +94,9 @@ class CarvingConfig:
             G_rest is meshed again, so the new boundary follows the silhouette between the grid
             nodes. The centres of observed cells are never cut. Faces of the cut mesh whose centroid
             on ``U^`` is still further out are dropped (they span the gap between two parts that are
-            each on the masks, a sleeve and the torso, two legs). Unlike carving it needs no refit and
+            each on the masks, a sleeve and the torso, two legs); with ``meshing=outline`` a vertex
+            where such a dropped strip ends in a point then gets one copy per fan of faces, so no bow
+            tie is left (``dmap.disp.fit.unpinch``). Unlike carving it needs no refit and
             reaches notches that the ISP's latent space cannot draw; ``z*`` then describes the pattern
             before the cut (``RestGarment.panel_mask`` and ``mesh`` are the cut one).
     """
@@ -117,6 +120,14 @@ class PriorBackend(Choice):
     onnx = "onnx"
 
 
+class Meshing(Choice):
+    """How G_rest is meshed from the pattern (``dmap.isp.meshing``): the regular grid clipped by the
+    SDF (the authors' way) or the traced outline re-meshed by ``triangle`` with shared seam points."""
+
+    grid = "grid"
+    outline = "outline"
+
+
 @dataclass
 class DISPSettings:
     """Every setting of the DISP fit (``dmap.disp.fit.fit``), by step of paper Sec. 4.3.1-2.
@@ -130,7 +141,18 @@ class DISPSettings:
             start (``experiment=disp_from_skinned``, which sets 128) gains silhouette IoU and CD at
             128 against 64, while the completion from noise (this default) loses normal consistency,
             its cell-to-cell noise no longer averaged by coarse vertices (``docs/results.md`` has
-            both). Twice the grid per side gives about four times the vertices.
+            both). Twice the grid per side gives about four times the vertices. With
+            ``meshing=outline`` it is the grid on which the outline is traced.
+        meshing: step 2: ``grid`` (default, the authors' way: the grid clipped by the SDF, sewn by
+            matching boundary vertices) or ``outline`` (not in the paper: the SDF's zero level traced
+            on the grid, split into runs by the label field, each resampled at ``edge_length`` with
+            the two sides of a seam sharing their points, re-meshed by ``triangle`` with angles of at
+            least 30 degrees in UV and welded by index, as the synthetic garments are meshed): one
+            piece without slivers, bow ties or misoriented edges, fit for a cloth simulator
+            (``docs/results.md``, "Is the rest garment fit for simulation?"). Where the outline
+            method fails on a pattern, the grid method meshes it and a warning is logged.
+        edge_length: step 2, ``meshing=outline``: target edge length in UV units (0 = one cell of
+            ``grid_resolution``, ``2 / grid_resolution``).
         sampler: step 3: the reverse process of the completion.
         guidance: step 3: the manifold guidance towards U~, M~ and M (and the free space).
         start: step 3: where the reverse process starts (not in the paper unless ``noise``).
@@ -158,6 +180,8 @@ class DISPSettings:
 
     latent_fit: LatentFitConfig = field(default_factory=LatentFitConfig)
     grid_resolution: int = 64
+    meshing: Meshing = Meshing.grid
+    edge_length: float = 0.0
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     start: StartConfig = field(default_factory=StartConfig)
@@ -176,7 +200,9 @@ class DISPSettings:
         self.carving = nested(CarvingConfig, self.carving)
         self.output_mask = as_choice(OutputMask, self.output_mask, "output_mask")
         self.denoiser = as_choice(PriorBackend, self.denoiser, "denoiser")
+        self.meshing = as_choice(Meshing, self.meshing, "meshing")
         check_range("grid_resolution", self.grid_resolution, 4)
+        check_range("edge_length", self.edge_length, 0.0)
         if self.denoiser == PriorBackend.onnx and self.guidance.mode == GuidanceMode.exact:
             raise ConfigError("denoiser=onnx runs the UV prior in onnxruntime, which gives no Jacobian for "
                               "guidance.mode=exact; use guidance.mode=jacobian_free or denoiser=torch")
