@@ -12,6 +12,13 @@ G_rest of the prior (the posed mesh shares its topology) and, beside it, the tru
 Per category it prints the medians of face count, components, non-manifold edges and vertices,
 misoriented edges, degenerate and sliver faces (smallest angle under 5 degrees) and the 1st
 percentile of the smallest face angle, and the largest value over the samples where any is worse.
+With ``--score`` it also scores each reconstruction as ``dmap-evaluate`` does (``dmap.evaluate.score``:
+CD, CD pts, IoU, NC, seconds per sample) and prints that table too, so one run gives both.
+
+The two meshings of G_rest side by side (``garment_prior.meshing``, ``dmap.isp.meshing``)::
+
+    python examples/mesh_quality.py --score -- experiment=ground_truth_mapping garment_prior.meshing=grid
+    python examples/mesh_quality.py --score -- experiment=ground_truth_mapping garment_prior.meshing=outline
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--categories", nargs="*", default=None)
     p.add_argument("--per-category", type=int, default=2)
     p.add_argument("--json", default=None)
+    p.add_argument("--score", action="store_true", help="also score the reconstructions (dmap.evaluate.score)")
     return p
 
 
@@ -79,8 +87,11 @@ def markdown(summary: dict) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
+    import time
+
     from dmap.cli.config import compose, require_values, store_configs
-    from dmap.evaluate import choose_samples
+    from dmap.evaluate import SampleResult, choose_samples, markdown_table, score
+    from dmap.evaluate import summarise as summarise_scores
     from dmap.pipeline import Pipeline
     from dmap.registry import STAGES
 
@@ -91,19 +102,31 @@ def main(argv: Sequence[str] | None = None) -> dict:
     cfg = compose("reconstruct", overrides, registry)
     require_values(cfg, list(STAGES))
     pipeline = Pipeline.from_config(cfg, registry)
-    rows = []
+    rows, scored = [], []
     for sample in choose_samples(args.data, args.split, args.per_category, args.categories):
-        result = pipeline.run(sample.to_context())
+        t0 = time.perf_counter()
+        result = pipeline.run(sample.to_context(int(cfg.seed)))
+        seconds = time.perf_counter() - t0
         row = {"category": sample.category, "index": sample.index,
                "reconstruction": welded_quality(result.rest.mesh),
                "truth": welded_quality(sample.garment_mesh(sample.rest_vertices))}
+        if args.score:
+            row["metrics"] = score(result.garment.mesh, sample)
+            row["seconds"] = seconds
+            scored.append(SampleResult(sample.category, sample.index, row["metrics"], seconds))
         rows.append(row)
         r = row["reconstruction"]
         print(f"{sample.category}/{sample.index:06d}: faces {r['faces']:.0f}, components {r['components']:.0f}, "
-              f"slivers {r['sliver_faces']:.0f}, smallest angle {r['min_angle_deg']:.2f} deg", file=sys.stderr)
+              f"bow ties {r['nonmanifold_vertices']:.0f}, misoriented {r['misoriented_edges']:.0f}, "
+              f"slivers {r['sliver_faces']:.0f}, smallest angle {r['min_angle_deg']:.2f} deg"
+              + "".join(f", {k} {v:.4f}" for k, v in row.get("metrics", {}).items()), file=sys.stderr)
     summary = {"overrides": overrides, "data": str(args.data), "split": args.split,
                "per_category": summarise(rows), "samples": rows}
     print(markdown(summary["per_category"]))
+    if scored:
+        summary["accuracy"] = summarise_scores(scored)
+        print()
+        print(markdown_table(summary["accuracy"], "Accuracy (dmap.evaluate.score): " + " ".join(overrides)))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=1))
