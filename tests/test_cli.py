@@ -175,15 +175,16 @@ def test_a_run_composes_its_config_once(tmp_path, cli_env):
 def test_evaluate_takes_hydra_overrides(tmp_path, cli_env):
     out_dir = tmp_path / "results"
     out = run([script("dmap-evaluate"), f"data={FIXTURE}", "split=all", "categories=[skirt]", "garment_prior=oracle",
-               "pipeline.uv_cell_rule=linear", f"output_dir={out_dir}", f"hydra.run.dir={tmp_path / 'run'}"],
+               "experiment=no_refine", "pipeline.uv_cell_rule=linear", f"output_dir={out_dir}",
+               f"hydra.run.dir={tmp_path / 'run'}"],
               cli_env, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     saved = json.loads((out_dir / "results.json").read_text())
     assert [s["category"] for s in saved["samples"]] == ["skirt"]
-    assert saved["config"]["overrides"] == ["garment_prior=oracle", "pipeline.uv_cell_rule=linear"]
+    assert saved["config"]["overrides"] == ["garment_prior=oracle", "experiment=no_refine", "pipeline.uv_cell_rule=linear"]
     assert saved["config"]["stages"]["garment_prior"] == "oracle" and saved["config"]["split"] == "all"
     assert saved["config"]["stages"]["pipeline"]["uv_cell_rule"] == "linear"
-    assert saved["summary"]["skirt"]["iou"] > 0.99  # the oracle prior reproduces the garment
+    assert saved["summary"]["skirt"]["iou"] > 0.99  # the oracle prior, unrefined, reproduces the garment
     assert "| skirt | 1 |" in (out_dir / "results.md").read_text() and "| skirt | 1 |" in out.stdout
 
 
