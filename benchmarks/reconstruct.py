@@ -12,8 +12,9 @@ single sample, e.g. the shipped example ``builtin://examples/synthetic_skirt.npz
 reports the seconds of every pipeline stage (median over the garments), the total, its peak
 resident memory (``ru_maxrss``, the whole process: Python, torch, onnxruntime, the models) and the
 medians of CD / CD pts / IoU / NC (``dmap.evaluate.score``). Model loading and the one-time ONNX
-export are outside the timings (a first warm-up garment runs untimed). Record results in
-``docs/benchmarks.md`` with the machine.
+export are outside the timings (a first warm-up garment runs untimed; ``--no-warmup`` skips it for
+a configuration that takes minutes, whose first garment then includes the loading). Record
+results in ``docs/benchmarks.md`` with the machine.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from pathlib import Path
 
 
 def measure(overrides: list[str], data: str, split: str, per_category: int, input_path: str | None,
-            threads: int) -> dict:
+            threads: int, warmup: bool = True) -> dict:
     """Runs in the child process: time the pipeline with ``overrides`` on the chosen garments."""
     import resource
     import time
@@ -49,7 +50,8 @@ def measure(overrides: list[str], data: str, split: str, per_category: int, inpu
         contexts = [load_context(input_path, registry)]
     else:
         contexts = [s.to_context(0) for s in choose_samples(data, split, per_category)]
-    pipeline.run(contexts[0])  # warm-up: sessions, exports, caches
+    if warmup:
+        pipeline.run(contexts[0])  # sessions, exports, caches
     stages: dict[str, list[float]] = {}
     totals, metrics = [], []
     for ctx in contexts:
@@ -78,10 +80,12 @@ def main() -> None:
     p.add_argument("--config", action="append", default=[], metavar="NAME=OVERRIDES")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None)
+    p.add_argument("--no-warmup", action="store_true", help="time the first garment too")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child is not None:  # one configuration, in this process
-        result = measure(args.child.split(), args.data, args.split, args.per_category, args.input, args.threads)
+        result = measure(args.child.split(), args.data, args.split, args.per_category, args.input, args.threads,
+                         not args.no_warmup)
         print(json.dumps(result))
         return
     configs = args.config or ["default="]
@@ -90,6 +94,8 @@ def main() -> None:
         name, _, overrides = spec.partition("=")
         cmd = [sys.executable, __file__, "--child", overrides, "--data", args.data, "--split", args.split,
                "--per-category", str(args.per_category), "--threads", str(args.threads)]
+        if args.no_warmup:
+            cmd.append("--no-warmup")
         if args.input:
             cmd += ["--input", args.input]
         run = subprocess.run(cmd, capture_output=True, text=True)
