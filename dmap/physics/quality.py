@@ -8,7 +8,7 @@ import trimesh
 
 from dmap.physics.rest import RestState
 
-__all__ = ["drape_quality", "mesh_quality"]
+__all__ = ["drape_quality", "mesh_quality", "smallest_angles"]
 
 
 def _np(array, dtype=None) -> np.ndarray:
@@ -101,6 +101,25 @@ def drape_quality(
     return out
 
 
+def smallest_angles(triangles) -> np.ndarray:
+    """``(F,)`` smallest corner angle, in degrees, of ``(F, 3, D)`` triangles in 2D or 3D.
+
+    Each corner's angle comes from its two edges by ``arctan2(|a x b|, a . b)``: the law of cosines
+    is unstable for slivers.
+    """
+    tri = _np(triangles, np.float64)
+    edges = tri[:, [1, 2, 0]] - tri
+    angles = np.empty(tri.shape[:2])
+    for k in range(3):
+        a, b = edges[:, k], -edges[:, (k + 2) % 3]
+        if tri.shape[2] == 2:
+            cross = np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        else:
+            cross = np.linalg.norm(np.cross(a, b), axis=1)
+        angles[:, k] = np.arctan2(cross, np.sum(a * b, axis=1))
+    return np.degrees(angles.min(axis=1))
+
+
 def mesh_quality(vertices, faces, sliver_angle_deg: float = 5.0) -> dict[str, float]:
     """Topology and triangle shape of a garment mesh: is it fit for a cloth simulator?
 
@@ -146,12 +165,7 @@ def mesh_quality(vertices, faces, sliver_angle_deg: float = 5.0) -> dict[str, fl
     area = 0.5 * np.linalg.norm(np.cross(edge_vectors[:, 0], -edge_vectors[:, 2]), axis=1)
     scale = float(np.median(lengths)) ** 2 or 1.0
     degenerate = area <= 1e-12 * scale
-    # Angle at each corner from the two edges leaving it (law of cosines is unstable for slivers).
-    angles = np.empty((len(f), 3))
-    for k in range(3):
-        a, b = edge_vectors[:, k], -edge_vectors[:, (k + 2) % 3]
-        angles[:, k] = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
-    min_angle = np.degrees(angles.min(axis=1))
+    min_angle = smallest_angles(v[f])
     min_angle[degenerate] = 0.0
     return {
         "faces": float(len(f)),

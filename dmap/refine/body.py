@@ -393,7 +393,7 @@ def refine_body(observations: Observations, settings: BodyRefineSettings | None 
                                    "wrapped_pixels": int(objective.wrapped.sum()),
                                    "keypoints": objective.keypoint_source}
     good = (anny.shape0.numpy().copy(), anny.pose0.numpy().copy(), np.asarray(body.vertices, np.float32).copy())
-    best: tuple = (float("inf"), -1)  # the lowest objective seen: (value, iteration, shape, pose, vertices, translation)
+    best: tuple = (float("inf"), -1, good, None)  # the lowest objective seen: value, iteration, good, translation
     bar = tqdm(range(settings.iterations), desc="body refiner", disable=not settings.progress, leave=False)
     for it in bar:
         if it % settings.visibility_every == 0:
@@ -416,7 +416,7 @@ def refine_body(observations: Observations, settings: BodyRefineSettings | None 
             raise error
         good = (shape.detach().numpy().copy(), pose.detach().numpy().copy(), x.detach().numpy().copy())
         if value < best[0]:
-            best = (value, it, *good, translation.detach().numpy().copy())
+            best = (value, it, good, translation.detach().numpy().copy())
         total.backward()
         optimiser.step()
         diagnostics["history"].append(value)
@@ -435,13 +435,12 @@ def refine_body(observations: Observations, settings: BodyRefineSettings | None 
         raise error
     diagnostics["losses"].setdefault("start", {k: float(t) for k, t in terms.items()} | {"total": float(total)})
     diagnostics["losses"]["end"] = {k: float(t) for k, t in terms.items()} | {"total": float(total)}
-    shape_out, pose_out, x_out = shape.numpy(), pose.detach().numpy(), x.numpy()
-    translation_out = translation.detach().numpy()
+    kept, translation_out = (shape.numpy(), pose.detach().numpy(), x.numpy()), translation.detach().numpy()
     diagnostics["kept_iteration"] = settings.iterations
     if best[0] < float(total):  # Adam climbed: the objective moves as visibility is recomputed
-        _, diagnostics["kept_iteration"], shape_out, pose_out, x_out, translation_out = best
+        _, diagnostics["kept_iteration"], kept, translation_out = best
         diagnostics["losses"]["kept"] = {"total": best[0]}
-    diagnostics["translation"] = np.asarray(translation_out).tolist()
-    refined = body_of(shape_out, pose_out, x_out)
+    diagnostics["translation"] = translation_out.tolist()
+    refined = body_of(*kept)
     diagnostics["timings"]["total"] = time.perf_counter() - start
     return BodyRefinement(refined, diagnostics)

@@ -26,6 +26,7 @@ import torch
 from dmap._torch import deterministic_algorithms
 from dmap.errors import InputError, NumericalError
 from dmap.physics import Material, PhysicsLoss, PhysicsWeights, RestState, strain_energy
+from dmap.physics.quality import smallest_angles
 from dmap.refine.field import DisplacementField
 from dmap.refine.losses import ImageLosses
 from dmap.refine.settings import GarmentRefinerSettings
@@ -35,16 +36,6 @@ __all__ = ["refine_garment", "pattern_rest_state"]
 
 IMAGE_TERMS = ("mask", "coverage", "depth", "normal", "uv", "uv_map")
 PHYSICS_TERMS = ("strain", "bending", "gravity", "collision")
-
-
-def _smallest_angle(tri: np.ndarray) -> np.ndarray:
-    """``(F,)`` smallest corner angle in degrees of ``(F, 3, D)`` triangles."""
-    angles = []
-    for k in range(3):
-        a, b = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
-        cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
-        angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-    return np.min(angles, 0)
 
 
 def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: np.ndarray | None = None,
@@ -73,7 +64,7 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
     faces = np.asarray(mesh.faces, np.int64)
     rest = RestState.from_panels(positions, faces, mesh.vertex_of_panel, material, num_vertices=len(mesh.vertices))
     tri = positions[faces]
-    keep = torch.as_tensor(_smallest_angle(tri) >= sliver_angle)
+    keep = torch.as_tensor(smallest_angles(tri) >= sliver_angle)
     rest_inv, face_area = rest.rest_inv.clone(), rest.face_area.clone()
     if posed is not None and trust > 0:
         welded = np.asarray(mesh.mesh_faces, np.int64)
@@ -84,7 +75,7 @@ def pattern_rest_state(mesh: GarmentMeshData, sliver_angle: float = 0.0, posed: 
         # A face that the posed garment collapses (to a sliver: its smallest angle under sliver_angle,
         # or no area) has no usable rest shape of its own: no strain term.
         posed_area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-        collapsed = untrusted & ((posed_area <= 1e-12) | (_smallest_angle(corners) < max(sliver_angle, 1.0)))
+        collapsed = untrusted & ((posed_area <= 1e-12) | (smallest_angles(corners) < max(sliver_angle, 1.0)))
         keep &= torch.as_tensor(~collapsed)
         untrusted &= ~collapsed
         if untrusted.any():
