@@ -187,7 +187,7 @@ def main() -> None:
         if not wanted(title):
             table = kept[title].rstrip("\n")
             if table.endswith("`") and "\n`dmap-evaluate" in table:  # the command as the row is spelled today
-                table = table[:table.rindex("\n`dmap-evaluate")]
+                table = table[:table.rindex("\n`dmap-evaluate")].rstrip("\n")
             return table + "\n\n" + command(title, overrides) + "\n"
         reason = next((f for f in failures if f), None)
         if reason:
@@ -236,9 +236,12 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
                    "whose titles contain those texts; the other tables are from the run before, "
                    "with the same bundle and data.\n")
     header += "\n"
+    learned = [(t, fs) for t, _, fs in rows if t.startswith("Learned mapping")
+               and all((f / "results.json").is_file() for f in fs)]
+    shared = shared_garments_section(learned) if len(learned) > 1 else ""
     images = image_model_sections(args)
     notes = "\n" + old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""  # hand-written, kept
-    out.write_text(header + "\n".join(sections) + images + notes)
+    out.write_text(header + "\n".join(sections) + shared + images + notes)
     print(f"wrote {args.out}")
 
 
@@ -283,6 +286,41 @@ def merged_samples(folders: list[Path]) -> list:
             metrics = {k: v for k, v in s.items() if k not in ("category", "index", "seconds")}
             out.append(SampleResult(s["category"], s["index"], metrics, s["seconds"]))
     return out
+
+
+def shared_garments_section(rows: list[tuple[str, list[Path]]]) -> str:
+    """The learned-mapping rows compared on the garments every one of them evaluated.
+
+    The main rows cover the whole split and the ablations ``--per-category`` garments, so their
+    per-category medians are over different garments; this table restricts every row to the
+    garments they share and gives the mean and median of each metric over them, and for each row
+    the share of those garments on which it beats the first row (the whole method) by CD.
+    """
+    import statistics
+
+    samples = {title: {(r.category, r.index): r.metrics for r in merged_samples(folders)} for title, folders in rows}
+    common = sorted(set.intersection(*(set(s) for s in samples.values())))
+    if not common:
+        return ""
+    first = samples[rows[0][0]]
+    lines = ["\n## Learned mapping: every row on the garments they share\n",
+             f"The {len(common)} garments of the `{len(rows)}` learned-mapping rows above that every row evaluated "
+             "(the ablations run on fewer garments than the main rows, so their medians above are over "
+             "other garments). Mean (median) over those garments; \"CD wins\": the share of them on which the "
+             "row's CD is lower than the first row's.\n",
+             "| row | CD (cm) | CD pts (cm) | IoU (%) | NC | CD wins |", "|---|---|---|---|---|---|"]
+    for title, _ in rows:
+        rs = [samples[title][k] for k in common]
+
+        def cell(metric: str, scale: float = 1.0, digits: int = 3) -> str:
+            values = [scale * r[metric] for r in rs]
+            return f"{statistics.fmean(values):.{digits}f} ({statistics.median(values):.{digits}f})"
+
+        wins = sum(samples[title][k]["chamfer_cm"] < first[k]["chamfer_cm"] for k in common)
+        name = title.split(": ", 1)[1] if ": " in title else title
+        lines.append(f"| {name} | {cell('chamfer_cm')} | {cell('chamfer_points_cm')} | {cell('iou', 100, 2)} | "
+                     f"{cell('normal_consistency')} | {'-' if title == rows[0][0] else f'{wins}/{len(common)}'} |")
+    return "\n".join(lines) + "\n"
 
 
 def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
