@@ -101,11 +101,9 @@ LEARNED_ROWS = [
      ["experiment=isp_only"]),
     ("Learned mapping, ablation: displacement field only (experiment=ndf_only, Fig. 8d)", ["experiment=ndf_only"]),
     ("Learned mapping, ablation: free vertices only (experiment=vertex_only, Fig. 8e)", ["experiment=vertex_only"]),
-    # ("Learned mapping, ablation: front view only, with refinement (experiment=front_normal_only, Fig. 8f)",
-    #  ["experiment=front_normal_only"]),
-    # ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
-    # not measured yet: each costs a test-split run that these two cores had no time for (the paper's
-    # schedule takes minutes per garment, benchmarks/reconstruct.py)
+    ("Learned mapping, ablation: front view only, with refinement (experiment=front_normal_only, Fig. 8f)",
+     ["experiment=front_normal_only"]),
+    ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
     # ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
     # measured on 3 garments per category only (the notes below); it costs the most and stays behind
 ]
