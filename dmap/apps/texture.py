@@ -33,6 +33,7 @@ layout records these numbers.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -59,6 +60,7 @@ __all__ = [
     "TexturedGarment",
     "apply",
     "canvas_for",
+    "canvas_from_json",
     "layout",
     "load_run",
     "read_image",
@@ -381,7 +383,7 @@ def canvas_for(run: ReconstructionRun | str | os.PathLike, settings: CanvasSetti
         ConfigError: the canvas would exceed :data:`MAX_CANVAS_PX` pixels on a side.
     """
     run = _as_run(run)
-    s = settings or CanvasSettings()
+    s = dataclasses.replace(settings) if settings is not None else CanvasSettings()  # the canvas keeps its own
     k_cm = run.scale_m_per_uv * 100.0
     signs = (1, -1 if s.back_view == BackView.outside else 1)
     extents = []
@@ -505,7 +507,7 @@ def _reading_angle(direction: np.ndarray) -> float:
     return angle
 
 
-def _panel_mask(canvas: Canvas, polygons: list[np.ndarray]) -> np.ndarray:
+def _panel_mask(canvas: Canvas, polygons: list[tuple[np.ndarray, bool]]) -> np.ndarray:
     """``(H, W)`` bool: inside the outer outlines (counter-clockwise in pattern space) and outside the
     holes of one panel, given as canvas pixel polygons with their pattern-space orientation."""
     import cv2
