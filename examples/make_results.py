@@ -103,7 +103,9 @@ LEARNED_ROWS = [
     ("Learned mapping, ablation: free vertices only (experiment=vertex_only, Fig. 8e)", ["experiment=vertex_only"]),
     ("Learned mapping, ablation: front view only, with refinement (experiment=front_normal_only, Fig. 8f)",
      ["experiment=front_normal_only"]),
-    ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
+    # ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
+    # not measured on the test split yet: the paper's schedule takes about 4 minutes per garment on
+    # these two cores (benchmarks/reconstruct.py), 80 minutes of one core for 20 garments
     # ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
     # measured on 3 garments per category only (the notes below); it costs the most and stays behind
 ]
