@@ -45,6 +45,21 @@ class SynthConfig:
         max_penetration: reject a drape with more than this fraction of vertices inside the body.
         attempts: how many draws to try before a sample is recorded as failed.
         embed_body: store the body mesh in the file (for shipped examples) instead of rebuilding it.
+        view_angle_min_deg: the view rotation's magnitude is at least this (uniform in
+            ``[min, view_angle_deg]`` with a random sign); 0 keeps the uniform +-``view_angle_deg``.
+        motion_kinds: the motion kinds to draw from (evenly); empty: every kind with
+            ``dmap.synth.motion.KIND_WEIGHTS``.
+        motion_amplitude: factor on the sampled motion's amplitudes (:data:`MOTION_AMPLITUDES`;
+            the joint limits still apply); 1 keeps them.
+        shape_edges: phenotype name -> ``[lo, hi]``: that value of the sampled body is replaced by
+            ``lo`` or ``hi`` (even odds), putting the body at the ends of the range; empty keeps
+            ``dmap.synth.body.sample_shape``'s draw.
+        garment_draws: draw the garment parameters this many times and keep the draw whose values
+            lie farthest from the middle of their ranges (:func:`garment_extremeness`); 1 keeps the
+            first draw.
+
+    The last five settings make the out-of-distribution "hard" split (``conf/synth_hard.yaml``,
+    ``docs/cases.md``); their defaults leave every sample as it was.
     """
 
     out_dir: str = "data/synth"
@@ -63,6 +78,11 @@ class SynthConfig:
     max_penetration: float = 0.01
     attempts: int = 3
     embed_body: bool = False
+    view_angle_min_deg: float = 0.0
+    motion_kinds: list = field(default_factory=list)
+    motion_amplitude: float = 1.0
+    shape_edges: dict = field(default_factory=dict)
+    garment_draws: int = 1
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` with a one-line message for a bad setting."""
@@ -82,12 +102,79 @@ class SynthConfig:
             ("view_angle_deg", 0 <= self.view_angle_deg <= 180, "in [0, 180]"),
             ("max_penetration", 0 <= self.max_penetration <= 1, "in [0, 1]"),
             ("attempts", self.attempts >= 1, ">= 1"),
+            ("view_angle_min_deg", 0 <= self.view_angle_min_deg <= self.view_angle_deg, "in [0, view_angle_deg]"),
+            ("motion_amplitude", 0 < self.motion_amplitude <= 3, "in (0, 3]"),
+            ("garment_draws", 1 <= self.garment_draws <= 100, "in [1, 100]"),
         ]
         for name, ok, rule in checks:
             if not ok:
                 raise ConfigError(f"synth.{name} = {getattr(self, name)!r} is invalid; it must be {rule}")
         if self.body_resolution not in ("full", "low"):
             raise ConfigError(f"synth.body_resolution = {self.body_resolution!r}; use 'full' or 'low'")
+        from dmap.body import SHAPE_NAMES
+        from dmap.synth.motion import MOTION_KINDS
+
+        for kind in self.motion_kinds:
+            if kind not in MOTION_KINDS:
+                raise ConfigError(f"synth.motion_kinds: unknown kind {kind!r}; expected some of {', '.join(MOTION_KINDS)}")
+        for name, bounds in dict(self.shape_edges).items():
+            if name not in SHAPE_NAMES:
+                raise ConfigError(f"synth.shape_edges: unknown phenotype {name!r}; expected some of {', '.join(SHAPE_NAMES)}")
+            ok = isinstance(bounds, (list, tuple)) and len(bounds) == 2
+            if not ok or not 0.0 <= float(bounds[0]) <= float(bounds[1]) <= 1.0:
+                raise ConfigError(f"synth.shape_edges.{name} = {bounds!r}; give [lo, hi] with 0 <= lo <= hi <= 1")
+
+
+MOTION_AMPLITUDES = ("hip_amplitude", "knee_amplitude", "arm_swing", "elbow", "arm_raise", "leg_amplitude", "twist")
+"""The motion parameters ``SynthConfig.motion_amplitude`` scales (walk and dance amplitudes; the
+turn's yaw is a view change and stays)."""
+
+
+def garment_extremeness(params: Any) -> float:
+    """How far garment parameters lie from the middle of their valid ranges: the mean over the
+    fields of ``|2 t - 1|``, ``t`` the value's position in its ``RANGES`` interval (0 = every value
+    mid-range, 1 = every value at a limit)."""
+    ranges = type(params).RANGES
+    t = [(float(getattr(params, k)) - lo) / (hi - lo) for k, (lo, hi) in ranges.items()]
+    return float(np.mean(np.abs(2.0 * np.clip(t, 0.0, 1.0) - 1.0)))
+
+
+def _sample_body_shape(rng: np.random.Generator, config: SynthConfig) -> Any:
+    from dataclasses import replace
+
+    from dmap.synth.body import sample_shape
+
+    shape = sample_shape(rng)
+    edges = {k: dict(config.shape_edges)[k] for k in sorted(config.shape_edges)}
+    if not edges:
+        return shape
+    return replace(shape, **{k: float(b[int(rng.integers(2))]) for k, b in edges.items()})
+
+
+def _sample_garment_params(category: str, rng: np.random.Generator, body: Any, config: SynthConfig) -> Any:
+    from dmap.synth.patterns import sample_params
+
+    draws = [sample_params(category, rng, body) for _ in range(config.garment_draws)]
+    return max(draws, key=garment_extremeness) if len(draws) > 1 else draws[0]
+
+
+def _sample_motion(rng: np.random.Generator, config: SynthConfig) -> Any:
+    from dmap.synth.motion import make_motion, sample_motion
+
+    kind = str(config.motion_kinds[int(rng.integers(len(config.motion_kinds)))]) if config.motion_kinds else None
+    motion = sample_motion(rng, kind, num_frames=config.motion_frames)
+    if config.motion_amplitude == 1.0:
+        return motion
+    params = {k: v * config.motion_amplitude if k in MOTION_AMPLITUDES else v for k, v in motion.params.items()}
+    return make_motion(motion.kind, config.motion_frames, blend_frames=motion.blend_frames, **params)
+
+
+def _sample_view_angle(rng: np.random.Generator, config: SynthConfig) -> float:
+    """The view rotation in radians."""
+    if config.view_angle_min_deg == 0:
+        return math.radians(float(rng.uniform(-config.view_angle_deg, config.view_angle_deg)))
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    return math.radians(sign * float(rng.uniform(config.view_angle_min_deg, config.view_angle_deg)))
 
 
 def sample_path(root: str | os.PathLike, category: str, index: int) -> Path:
@@ -104,11 +191,10 @@ def generate_sample(category: str, index: int, config: SynthConfig,
             drape raised or diverged counts as a failed attempt and is redrawn).
     """
     from dmap.body import BodyModel
-    from dmap.synth.body import measurements, sample_shape
+    from dmap.synth.body import measurements
     from dmap.synth.dataset import RenderSettings, SyntheticSample
     from dmap.synth.drape import DrapeSettings, drape
-    from dmap.synth.motion import sample_motion
-    from dmap.synth.patterns import make_pattern, sample_params
+    from dmap.synth.patterns import make_pattern
     from dmap.synth.sewing import triangulate_pattern
 
     cat_id = CATEGORIES.index(category)
@@ -117,8 +203,8 @@ def generate_sample(category: str, index: int, config: SynthConfig,
         t0 = time.perf_counter()
         rng = np.random.default_rng([config.seed, cat_id, index, attempt])
         model = BodyModel(config.body_resolution)
-        shape = sample_shape(rng)
-        params = sample_params(category, rng, measurements(model.forward(shape)))
+        shape = _sample_body_shape(rng, config)
+        params = _sample_garment_params(category, rng, measurements(model.forward(shape)), config)
         pattern = make_pattern(category, params)
         edge_length = config.edge_length
         garment = triangulate_pattern(pattern, edge_length=edge_length)
@@ -126,7 +212,7 @@ def generate_sample(category: str, index: int, config: SynthConfig,
             edge_length = edge_length_for(garment, config.target_vertices, edge_length)
             garment = triangulate_pattern(pattern, edge_length=edge_length)
         t_pattern = time.perf_counter() - t0
-        motion = sample_motion(rng, num_frames=config.motion_frames)
+        motion = _sample_motion(rng, config)
         frame = int(rng.integers(config.min_frame, config.motion_frames))
         try:
             result = drape(garment, model, shape, motion, frame, DrapeSettings(), rng)
@@ -145,7 +231,7 @@ def generate_sample(category: str, index: int, config: SynthConfig,
                 log(f"{category}/{index}: {last_error}; retrying")
             continue
         posed_body = model.forward(shape, motion.poses[frame])
-        view = math.radians(float(rng.uniform(-config.view_angle_deg, config.view_angle_deg)))
+        view = _sample_view_angle(rng, config)
         info = {
             "motion": getattr(motion, "kind", "unknown"), "frame_index": frame, "attempt": attempt,
             "drape": stats, "seconds": {"pattern": round(t_pattern, 3), "drape": round(t_drape, 3)},
