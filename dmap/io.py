@@ -1,9 +1,11 @@
 """Reading inputs and writing reconstructions.
 
-Inputs are either an image file (PNG/JPEG, read with OpenCV) or a synthetic sample (``.npz`` written
-by ``dmap-synth``), given as a path or as an asset URI that a plugin resolves (the shipped example is
-``builtin://examples/synthetic_skirt.npz``). :func:`load_context` gives the input in its run context,
-with a synthetic sample's ground truth beside it (for the oracle test doubles and for metrics);
+Inputs are an image file (PNG/JPEG, read with OpenCV), a synthetic sample (``.npz`` written by
+``dmap-synth``) or a case folder (a garment mesh with no sewing pattern on an anny body,
+``dmap.cases``, ``docs/cases.md``), given as a path or as an asset URI that a plugin resolves (the
+shipped example is ``builtin://examples/synthetic_skirt.npz``). :func:`load_context` gives the input
+in its run context, with a sample's or a case's ground truth beside it (for the oracle test doubles
+and for metrics);
 :func:`load_input` the input alone.
 Outputs are written atomically: everything goes to a hidden sibling folder first and is moved into
 place only when all files are complete, so a failed run leaves no partial result. The meshes and
@@ -58,19 +60,21 @@ def load_input(path: str | os.PathLike, registry: Any = None) -> ImageInput:
 
 
 def load_context(path: str | os.PathLike, registry: Any = None, seed: int = 0) -> RunContext:
-    """Load an image or a synthetic sample as a :class:`~dmap.types.RunContext`.
+    """Load an image, a synthetic sample or a case folder as a :class:`~dmap.types.RunContext`.
 
     Args:
-        path: a file, or an asset URI that a plugin resolves (``builtin://examples/synthetic_skirt.npz``
-            is the shipped example; ``dmap.registry.resolve_asset``).
+        path: a file, a case folder (``dmap.cases``), or an asset URI that a plugin resolves
+            (``builtin://examples/synthetic_skirt.npz`` is the shipped example;
+            ``dmap.registry.resolve_asset``).
         registry: the registry whose plugins resolve an asset URI (default: the process-wide one).
         seed: the run's seed.
 
     Returns:
-        The input; for a synthetic sample with the sample as its ground truth.
+        The input; for a synthetic sample or a case with it as the ground truth.
 
     Raises:
-        InputError: the file is missing or neither an image nor a synthetic sample.
+        InputError: the file is missing, neither an image nor a synthetic sample, or a folder that is
+            no case (or a bad one).
         ConfigError: no plugin provides the asset URI.
     """
     if "://" in str(path):
@@ -78,6 +82,13 @@ def load_context(path: str | os.PathLike, registry: Any = None, seed: int = 0) -
 
         path = resolve_asset(str(path), registry)
     p = Path(path)
+    if p.is_dir():
+        from dmap.cases import CASE_FILE, load_case
+
+        if not (p / CASE_FILE).is_file():
+            raise InputError(f"input folder {p} is not a case: it has no {CASE_FILE}; give input=<case folder "
+                             "(docs/cases.md), sample .npz or image>")
+        return load_case(p).to_context(seed)
     if p.suffix.lower() == ".npz":
         if not p.is_file():
             raise InputError(f"input sample {p} does not exist; give input=<sample .npz or image>")
@@ -87,7 +98,7 @@ def load_context(path: str | os.PathLike, registry: Any = None, seed: int = 0) -
     if p.suffix.lower() in IMAGE_SUFFIXES:
         return RunContext(ImageInput(image=load_image(p), name=p.stem), seed=seed)
     raise InputError(
-        f"input {p} is neither an image ({', '.join(IMAGE_SUFFIXES)}) nor a synthetic sample (.npz)"
+        f"input {p} is neither an image ({', '.join(IMAGE_SUFFIXES)}), a synthetic sample (.npz) nor a case folder"
     )
 
 
