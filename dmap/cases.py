@@ -504,19 +504,20 @@ def is_case_dataset(path: str | os.PathLike) -> bool:
 class CaseDataset:
     """The cases under a folder (every ``case.json`` below it, or the folder itself if it is one).
 
-    Every case is a test case (``split=all``). Cases are listed in path order; one whose
-    ``case.json`` gives no ``index`` is numbered by its order among the cases of its category.
-    Listing reads only the ``case.json`` files; a case's mesh and body are read by ``ds[i]``, which
-    raises :class:`~dmap.errors.InputError` for that case alone (an evaluator can skip it).
+    Every case is a test case (``split=all``). Listing reads only the ``case.json`` files; a case's
+    mesh and body are read by ``ds[i]``, which raises :class:`~dmap.errors.InputError` for that case
+    alone (an evaluator can count it and go on). A case whose ``case.json`` gives no ``index`` is
+    numbered by its order among the cases of its category in path order.
 
     Args:
         root: the folder.
-        categories: categories to include (default all). A case whose ``case.json`` cannot be read
-            is listed with category ``None`` when no categories are given (``ds[i]`` then raises its
-            error) and left out otherwise.
+        categories: categories to include (default all).
 
     Attributes:
-        items: ``(category, index, folder)`` per case, as ``SyntheticDataset.items``.
+        items: ``(category, index, folder)`` per case, by category (``dmap.types.CATEGORIES``
+            order), then index, as ``SyntheticDataset.items``.
+        unreadable: ``(folder, message)`` of the cases whose ``case.json`` cannot be read (another
+            format version, no JSON, an unknown category, a bad index); they are not in ``items``.
 
     Raises:
         InputError: the folder does not exist or holds no case, an unknown category, two cases with
@@ -534,40 +535,34 @@ class CaseDataset:
         if not folders:
             raise InputError(f"{self.root} holds no case (no {CASE_FILE} in it or below it; docs/cases.md)")
         counts: dict[str, int] = {}
-        self.items: list[tuple[str | None, int, Path]] = []
-        self._problems: dict[Path, str] = {}
         seen: dict[tuple[str, int], Path] = {}
+        self.unreadable: list[tuple[Path, str]] = []
         for folder in folders:
             try:
                 manifest = _read_manifest(folder)
             except InputError as exc:
-                self._problems[folder] = str(exc)
-                if not categories:
-                    self.items.append((None, len(self.items), folder))
+                self.unreadable.append((folder, str(exc)))
                 continue
             cat = manifest["category"]
             position = counts.get(cat, 0)
             counts[cat] = position + 1
-            index = manifest.get("index")
-            index = position if index is None else index
-            if not isinstance(index, int) or index < 0:
-                self._problems[folder] = f"{folder / CASE_FILE}: index {index!r} is not an integer >= 0"
-            elif (cat, index) in seen:
+            index = manifest.get("index", position)
+            if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+                self.unreadable.append((folder, f"{folder / CASE_FILE}: index {index!r} is not an integer >= 0"))
+                continue
+            if (cat, index) in seen:
                 raise InputError(f"cases {seen[cat, index]} and {folder} are both {cat} number {index}; "
                                  f"give each a distinct \"index\" in {CASE_FILE}")
-            else:
-                seen[cat, index] = folder
-            if categories and cat not in categories:
-                continue
-            self.items.append((cat, index if isinstance(index, int) else -1, folder))
+            seen[cat, index] = folder
+        wanted = categories or CATEGORIES
+        self.items: list[tuple[str, int, Path]] = sorted(
+            ((c, i, f) for (c, i), f in seen.items() if c in wanted), key=lambda t: (CATEGORIES.index(t[0]), t[1]))
 
     def __len__(self) -> int:
         return len(self.items)
 
     def __getitem__(self, i: int) -> GarmentCase:
         _, index, folder = self.items[i]
-        if folder in self._problems:
-            raise InputError(self._problems[folder])
         return load_case(folder, index)
 
     def __iter__(self) -> Iterator[GarmentCase]:

@@ -107,8 +107,8 @@ def test_a_mesh_file_from_elsewhere_becomes_a_case(tmp_path, skirt):
 
 def test_a_folder_of_cases_is_a_dataset(made, tmp_path):
     ds = CaseDataset(made)
-    assert [(c, i, p.name) for c, i, p in ds.items] == [("trousers", 0, "trousers_000000"),
-                                                         ("skirt", 0, "skirt_000000")]
+    assert [(c, i, p.name) for c, i, p in ds.items] == [("skirt", 0, "skirt_000000"),
+                                                         ("trousers", 0, "trousers_000000")]
     assert [c.category for c in load_cases(made, ["skirt"])] == ["skirt"]
     assert is_case_dataset(made) and is_case_dataset(made / "skirt_000000") and not is_case_dataset(FIXTURE)
     # cases without an index are numbered in path order within their category; two alike are refused
@@ -128,12 +128,19 @@ def test_a_folder_of_cases_is_a_dataset(made, tmp_path):
 def test_a_bad_case_among_good_ones_fails_alone(made, tmp_path):
     root = tmp_path / "mixed"
     shutil.copytree(made, root)
-    (root / "skirt_000000" / "case.json").write_text("{not json")
+    for name in ("bad_json", "bad_mesh"):
+        shutil.copytree(made / "skirt_000000", root / name)
+    (root / "bad_json" / "case.json").write_text("{not json")
+    manifest = json.loads((root / "bad_mesh" / "case.json").read_text())
+    (root / "bad_mesh" / "case.json").write_text(json.dumps({**manifest, "index": 1}))
+    (root / "bad_mesh" / "garment.ply").write_bytes(b"")
     ds = CaseDataset(root)
-    assert len(ds) == 2
-    assert ds[0].category == "trousers"
-    with pytest.raises(InputError, match="cannot read .*case.json as JSON"):
+    assert [(c, i) for c, i, _ in ds.items] == [("skirt", 0), ("skirt", 1), ("trousers", 0)]
+    assert [(f.name, "cannot read" in m and "as JSON" in m) for f, m in ds.unreadable] == [("bad_json", True)]
+    assert ds[0].name == "skirt_000000" and ds[2].category == "trousers"
+    with pytest.raises(InputError, match="bad_mesh.*cannot read .*garment.ply") as err:
         ds[1]
+    _one_line(err.value)
     assert len(CaseDataset(root, ["trousers"])) == 1
 
 
