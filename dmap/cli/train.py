@@ -9,6 +9,8 @@ Usage::
     dmap-train task=mapping data.root=data/synth mapping.variant=diffusion      # C, D^g (Sec. 4.2)
     dmap-train task=image_bundle image_bundle.back_normals_run=runs/back_normals \
         image_bundle.mapping_run=runs/mapping image_bundle.name=mapping-v1
+    dmap-train task=photo data.root=data/synth out_dir=runs/photo                # photo network (issue 21)
+    dmap-train task=photo_bundle data.root=data/synth photo_bundle.run=runs/photo photo_bundle.name=photo-v1
 
 Rerunning the same command continues from the run folder's checkpoint (with the samples recorded
 in its ``run.json``); ``resume=false`` starts afresh. ``prior.device=auto`` trains the prior on CUDA
@@ -29,12 +31,20 @@ from dmap.errors import ConfigError
 CONFIG_NAME = "train"
 
 
-def _store_schema() -> None:
+def _photo_task(argv: Sequence[str]) -> bool:
+    """``task=photo|photo_bundle``: the photo network's own schema (``dmap.train.photo.PhotoCommand``)."""
+    return any(a.replace("'", "").replace('"', "") in ("task=photo", "task=photo_bundle") for a in argv)
+
+
+def _store_schema(photo: bool = False) -> None:
     from hydra.core.config_store import ConfigStore
 
-    from dmap.train.settings import TrainSettings
+    if photo:
+        from dmap.train.photo import PhotoCommand as schema
+    else:
+        from dmap.train.settings import TrainSettings as schema
 
-    ConfigStore.instance().store(name="train_schema", node=TrainSettings, provider="dmap")
+    ConfigStore.instance().store(name="train_schema", node=schema, provider="dmap")
 
 
 def settings_from_cfg(cfg: Any) -> Any:
@@ -68,7 +78,12 @@ def run(cfg: Any) -> Any:
 
     from dmap.train.tasks import run_task
 
-    return run_task(settings_from_cfg(cfg), OmegaConf.to_yaml(cfg))
+    s = settings_from_cfg(cfg)
+    if type(s).__name__ == "PhotoCommand":
+        from dmap.train.photo import run_photo_command
+
+        return run_photo_command(s, OmegaConf.to_yaml(cfg))
+    return run_task(s, OmegaConf.to_yaml(cfg))
 
 
 def _preflight(argv: Sequence[str]) -> None:
@@ -90,6 +105,10 @@ def _preflight(argv: Sequence[str]) -> None:
     finally:
         GlobalHydra.instance().clear()
     s = settings_from_cfg(cfg)
+    if type(s).__name__ == "PhotoCommand":
+        from dmap.train.photo import validate_command
+
+        return validate_command(s)
     validate(s)
     if s.task == Task.prior:
         check_device(s.prior.device)
@@ -105,7 +124,7 @@ def _preflight(argv: Sequence[str]) -> None:
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    _store_schema()
+    _store_schema(_photo_task(argv))
     if not any(a in ("-m", "--multirun") for a in argv) and not any(a.startswith("--") for a in argv):
         run_guarded(lambda: _preflight(argv))
 
