@@ -12,6 +12,7 @@ interrupted run continues where it stopped. Failed samples are listed in ``failu
 
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Any, Sequence
 
@@ -43,9 +44,14 @@ def run(cfg: Any) -> dict:
     return summary
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt  # a SIGTERM stops the run as Ctrl-C does: the worker pool is terminated
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    signal.signal(signal.SIGTERM, _interrupt)
     if argv[:1] == ["--fixture"]:
         if len(argv) != 2:
             fail("usage: dmap-synth --fixture <folder>", 2)

@@ -264,9 +264,38 @@ def edge_length_for(garment: Any, target_vertices: int, current: float) -> float
 
 
 def _worker_init() -> None:
+    """Set up a pool worker: one torch thread, and no life beyond the parent's.
+
+    The parent alone handles Ctrl-C (the terminal sends SIGINT to the whole process group; the
+    parent's ``Pool`` exit then terminates the workers), and on Linux the kernel sends a worker
+    SIGTERM when its parent dies, however it dies (``PR_SET_PDEATHSIG``): without it a spawned
+    worker blocked on the task queue outlived a killed parent and kept a core busy.
+    """
+    import signal
+
     import torch
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
     torch.set_num_threads(1)
+
+
+def _die_with_parent() -> None:
+    """Ask the kernel for SIGTERM when the parent process ends (Linux; a no-op elsewhere)."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent ended before the request took effect
+        os._exit(1)
 
 
 def _make_one(args: tuple[str, int, dict]) -> tuple[str, int, str | None, float]:
