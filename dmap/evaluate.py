@@ -1,58 +1,26 @@
-"""Evaluation of a reconstruction configuration over synthetic samples.
+"""Evaluation of a reconstruction configuration over synthetic samples: the names scripts import.
 
-:func:`score` is the one scoring function: a garment against a sample's ground truth, by Chamfer
-distance in cm (``dmap.metrics.chamfer_distance_cm``, 10k area-uniform samples per surface,
-symmetric mean of L2 distances), silhouette IoU of the rendered reconstruction against the rendered
-ground truth, and normal consistency. ``dmap-reconstruct`` (``summary.json``), ``dmap-evaluate``
-and the scripts use it. For every sample of a dataset split the pipeline (built from the same
-configs as ``dmap-reconstruct``) reconstructs the garment and :func:`score` compares it; per
-category the median of each metric is reported, as in the paper's tables.
+:func:`score` (``dmap.evaluation.scoring``) is the one scoring function: a garment against a
+sample's ground truth, by Chamfer distance in cm (``dmap.metrics.chamfer_distance_cm``, 10k
+area-uniform samples per surface, symmetric mean of L2 distances), silhouette IoU of the rendered
+reconstruction against the rendered ground truth (at the sample's resolution and at one where a
+pixel is at most 2 mm), and normal consistency. ``dmap-reconstruct`` (``summary.json``),
+``dmap-evaluate`` and the scripts use it. :func:`choose_samples` (``dmap.evaluation.samples``)
+loads the samples of a dataset split. The rest of this module is the in-memory form the scripts
+use: :func:`evaluate_pipeline` over loaded samples, :func:`summarise` into per-category medians
+and :func:`markdown_table`. ``dmap-evaluate`` itself runs ``dmap.evaluation`` (per-sample records,
+resumable, sharded; ``docs/evaluation.md``).
 """
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
-METRICS = ("chamfer_cm", "chamfer_points_cm", "iou", "normal_consistency")
-"""The keys of :func:`score`."""
-
-
-def score(garment: Any, truth: Any) -> dict[str, float]:
-    """Metrics of a reconstructed garment against a synthetic sample's ground truth.
-
-    Args:
-        garment: the garment mesh (``dmap.types.GarmentMeshData``, world frame, metres; usually
-            ``Reconstruction.garment.mesh``).
-        truth: the sample (``dmap.synth.dataset.SyntheticSample``): its posed garment G, its
-            camera and its rendered garment silhouettes.
-
-    Returns:
-        ``chamfer_cm`` (point-to-surface CD, cm), ``chamfer_points_cm`` (point-to-point CD with its
-        sampling floor, for comparison with papers that report it), ``iou`` (silhouette IoU: one
-        view when the camera's rays are parallel, where the mirrored back silhouette equals the
-        front one, else the mean of both) and ``normal_consistency``.
-    """
-    import numpy as np
-
-    from dmap.metrics import compare_meshes, mask_iou
-    from dmap.render.observations import render_observations
-
-    v = np.asarray(garment.vertices, np.float32)
-    f = np.asarray(garment.mesh_faces, np.int64)
-    faces = np.asarray(garment.faces)
-    obs = render_observations(truth.camera, v, f, np.asarray(garment.panel_uv)[faces],
-                              np.asarray(garment.panel_side)[faces[:, 0]].astype(np.int8), shade=False)
-    gt_sil = truth.observations.garment_silhouette
-    views = (0,) if truth.camera.parallel_rays else (0, 1)
-    iou = float(np.mean([mask_iou(obs.garment_silhouette[i], gt_sil[i]) for i in views]))
-    surface = compare_meshes((v, f), (truth.garment_vertices, truth.garment.mesh_faces))  # one sampling for all
-    return {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"],
-            "iou": iou, "normal_consistency": surface["normal_consistency"]}
+from dmap.evaluation.samples import choose_refs, choose_samples  # noqa: F401  (the names scripts import)
+from dmap.evaluation.scoring import FINE_PIXEL_M, METRICS, score  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -63,29 +31,6 @@ class SampleResult:
     index: int
     metrics: dict
     seconds: float
-
-
-def choose_samples(data: str | Path, split: str, per_category: int = 0,
-                   categories: Sequence[str] | None = None) -> list[Any]:
-    """The first ``per_category`` samples (0: all) of each category in ``split`` (``all``: every split).
-
-    Raises:
-        InputError: no sample matches.
-    """
-    from dmap.errors import InputError
-    from dmap.synth.dataset import SyntheticDataset
-
-    ds = SyntheticDataset(data, categories, None if split == "all" else split)
-    chosen, count = [], {}
-    for i, (cat, _, _) in enumerate(ds.items):
-        if per_category and count.get(cat, 0) >= per_category:
-            continue
-        count[cat] = count.get(cat, 0) + 1
-        chosen.append(i)
-    if not chosen:
-        raise InputError(f"no samples in {data} for split {split!r}; generate more with dmap-synth "
-                         "or use --split all")
-    return [ds[i] for i in chosen]
 
 
 def observe_with_oracles(samples: Sequence[Any], resolution: int, use_back_view: bool = True) -> list[Any]:
@@ -174,30 +119,18 @@ def summarise(results: Sequence[SampleResult]) -> dict[str, dict[str, float]]:
 
 
 def markdown_table(table: dict[str, dict[str, float]], title: str) -> str:
-    """The summary as a Markdown table (CD point-to-surface and, if measured, point-to-point in cm, IoU in %, NC)."""
+    """The summary as a Markdown table (CD point-to-surface and, if measured, point-to-point in cm, IoU
+    in % and, if measured, the fine IoU, NC)."""
     points = all("chamfer_points_cm" in r for r in table.values())
-    head = "| category | n | CD (cm) | " + ("CD pts (cm) | " if points else "") + "IoU (%) | NC | s/sample |"
+    fine = all("iou_fine" in r for r in table.values())
+    head = ("| category | n | CD (cm) | " + ("CD pts (cm) | " if points else "") + "IoU (%) | "
+            + ("IoU fine (%) | " if fine else "") + "NC | s/sample |")
     lines = [f"### {title}", "", head, "|---" * head.count(" | ") + "|---|"]
     order = [c for c in ("skirt", "trousers", "shirt", "open_shirt") if c in table] + ["all"]
     for cat in order:
         r = table[cat]
         pts = f"{r['chamfer_points_cm']:.2f} | " if points else ""
-        lines.append(f"| {cat} | {r['n']} | {r['chamfer_cm']:.2f} | {pts}{100 * r['iou']:.2f} | "
+        iou_fine = f"{100 * r['iou_fine']:.2f} | " if fine else ""
+        lines.append(f"| {cat} | {r['n']} | {r['chamfer_cm']:.2f} | {pts}{100 * r['iou']:.2f} | {iou_fine}"
                      f"{r['normal_consistency']:.3f} | {r['seconds']:.1f} |")
     return "\n".join(lines) + "\n"
-
-
-def write_results(results: Sequence[SampleResult], out_dir: str | Path, title: str, config: dict) -> Path:
-    """Write ``results.json`` (per sample + summary + config) and ``results.md`` into ``out_dir``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    table = summarise(results)
-    payload = {
-        "title": title,
-        "config": config,
-        "summary": table,
-        "samples": [{"category": r.category, "index": r.index, "seconds": r.seconds, **r.metrics} for r in results],
-    }
-    (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
-    (out / "results.md").write_text(markdown_table(table, title))
-    return out

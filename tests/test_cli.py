@@ -192,26 +192,33 @@ def test_evaluate_keeps_its_earlier_command_line(tmp_path, cli_env):
     out_dir = tmp_path / "results"
     title = "Oracle (the prior's upper bound), skirt = shirt"
     out = run([script("dmap-evaluate"), "--data", str(FIXTURE), "--split", "all", "--per-category", "1",
-               "--categories", "shirt", "--out", str(out_dir), "--title", title, "--", "garment_prior=oracle"],
-              cli_env, cwd=tmp_path, timeout=300)
+               "--categories", "shirt", "--out", str(out_dir), "--title", title, "--", "garment_prior=oracle",
+               "experiment=no_refine"], cli_env, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     saved = json.loads((out_dir / "results.json").read_text())
-    assert saved["title"] == title and saved["config"]["overrides"] == ["garment_prior=oracle"]
+    assert saved["title"] == title and saved["config"]["overrides"] == ["garment_prior=oracle", "experiment=no_refine"]
     assert [s["category"] for s in saved["samples"]] == ["shirt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # Hydra's log went with the results
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["split=all"], "missing required value data"),
-    ([f"data={FIXTURE}", "split=dev"], "split is 'dev'; use one of train, val, test, all"),
-    ([f"data={FIXTURE}", "garment_prior=nope"], "unknown garment_prior 'nope'"),
+@pytest.mark.parametrize("args,needle,code", [
+    (["split=all"], "missing required value data", 2),
+    ([f"data={FIXTURE}", "split=dev"], "split is 'dev'; use one of train, val, test, all", 2),
+    ([f"data={FIXTURE}", "garment_prior=nope"], "unknown garment_prior 'nope'", 2),
+    ([f"data={FIXTURE}", "experiment=nope"], "Could not find 'experiment/nope'; available: disp_free_space,", 2),
+    ([f"data={FIXTURE}", "shard=2", "num_shards=2"], "shard=2 num_shards=2: the shard must be one of 0 ..", 2),
+    (["data=plain"], "no samples in plain: it is not a dataset folder of a known format", 1),
+    (["data=empty", "categories=[skirt]"], "no samples in empty for split 'test' and categories skirt", 1),
+    (["data=missing"], "dataset folder missing does not exist", 1),
 ])
-def test_evaluate_bad_settings_one_line_no_output(tmp_path, cli_env, args, needle):
+def test_evaluate_bad_settings_one_line_no_output(tmp_path, cli_env, args, needle, code):
+    (tmp_path / "empty" / "skirt").mkdir(parents=True)  # a dataset folder without samples
+    (tmp_path / "plain").mkdir()  # a folder that is no dataset
     out = run([script("dmap-evaluate"), *args, f"output_dir={tmp_path / 'out'}"], cli_env, cwd=tmp_path)
-    assert out.returncode == 2, out.stderr
+    assert out.returncode == code, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dmap: error:") and needle in lines[0], out.stderr
-    assert list(tmp_path.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "plain"]
 
 
 def test_synth_resumes_an_existing_dataset(tmp_path, cli_env):

@@ -1,0 +1,157 @@
+"""The scoring of a reconstructed garment against a sample's ground truth, and the sample's descriptors.
+
+:func:`score` gives the metrics of every dmap table (``docs/evaluation.md`` says what each measures
+and at which resolution). :func:`describe` gives what the plots put the error against: how loose
+the true garment is, the view angle and the body's pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+METRICS = ("chamfer_cm", "chamfer_points_cm", "iou", "iou_fine", "normal_consistency")
+"""The keys of :func:`score` (``iou_fine`` when asked for), in table order."""
+
+FINE_PIXEL_M = 0.002
+"""Largest pixel footprint (metres) of the renders of ``iou_fine``."""
+
+MAX_FINE_SIDE = 4096
+"""Largest image side of the fine renders (a 4 m garment still renders at 1 mm pixels)."""
+
+DESCRIPTORS = ("looseness_cm", "view_deg", "pose_deg", "motion")
+"""The keys of :func:`describe`."""
+
+
+def score(garment: Any, truth: Any, fine_pixel_m: float | None = None) -> dict[str, float]:
+    """Metrics of a reconstructed garment against a sample's ground truth.
+
+    Args:
+        garment: the garment mesh (``dmap.types.GarmentMeshData``, world frame, metres; usually
+            ``Reconstruction.garment.mesh``).
+        truth: the sample (``dmap.synth.dataset.SyntheticSample`` or any object with ``camera``,
+            ``observations.garment_silhouette``, ``garment_vertices`` and ``garment.mesh_faces``):
+            its posed garment G, its camera and its rendered garment silhouettes.
+        fine_pixel_m: the largest pixel footprint of the renders of ``iou_fine`` (metres; ``dmap-evaluate``
+            gives :data:`FINE_PIXEL_M`); ``None``: no ``iou_fine`` (``dmap-reconstruct``'s
+            ``summary.json`` and the scripts).
+
+    Returns:
+        ``chamfer_cm`` (point-to-surface CD, cm), ``chamfer_points_cm`` (point-to-point CD with its
+        sampling floor, for comparison with papers that report it), ``iou`` (silhouette IoU at the
+        sample's own image resolution: one view when the camera's rays are parallel, where the
+        mirrored back silhouette equals the front one, else the mean of both), ``iou_fine`` (the
+        same IoU with both garments rendered by a camera whose pixels are at most
+        ``fine_pixel_m`` wide, :func:`fine_camera`; only when ``fine_pixel_m`` is given) and
+        ``normal_consistency``.
+    """
+    from dmap.metrics import compare_meshes, mask_iou
+
+    v = np.asarray(garment.vertices, np.float32)
+    f = np.asarray(garment.mesh_faces, np.int64)
+    gt_v = np.asarray(truth.garment_vertices, np.float32)
+    gt_f = np.asarray(truth.garment.mesh_faces, np.int64)
+    camera = truth.camera
+    views = (0,) if camera.parallel_rays else (0, 1)
+    pred = silhouettes(camera, v, f)
+    gt_sil = truth.observations.garment_silhouette
+    iou = float(np.mean([mask_iou(pred[i], gt_sil[i]) for i in views]))
+    out = {}
+    if fine_pixel_m is not None:
+        fine = fine_camera(camera, gt_v, fine_pixel_m)
+        pred_fine, gt_fine = silhouettes(fine, v, f), silhouettes(fine, gt_v, gt_f)
+        out["iou_fine"] = float(np.mean([mask_iou(pred_fine[i], gt_fine[i]) for i in views]))
+    surface = compare_meshes((v, f), (gt_v, gt_f))  # one sampling for all
+    return {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"], "iou": iou,
+            **out, "normal_consistency": surface["normal_consistency"]}
+
+
+def silhouettes(camera: Any, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(2, H, W) bool`` front and (mirrored) back silhouettes of a mesh seen by ``camera``.
+
+    The pixels whose ray hits the mesh at all: ``Observations.garment_silhouette`` of
+    ``dmap.render.observations.render_observations`` for the mesh alone, cast with the same
+    ray caster (``dmap.render.raycast.RayCaster``) without the normal, depth and UV images that
+    function also makes (a tenth of its time at the fine resolution).
+    """
+    from dmap.geometry.camera import VIEWS
+    from dmap.render.raycast import RayCaster
+
+    caster = RayCaster(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+    shape = (camera.height, camera.width)
+    return np.stack([caster.cast(*camera.pixel_rays(view)).hit.reshape(shape) for view in VIEWS])
+
+
+def fine_camera(camera: Any, vertices: np.ndarray, max_pixel_m: float = FINE_PIXEL_M) -> Any:
+    """``camera`` with ``k`` times as many pixels per side, ``k`` the smallest integer for which a
+    pixel is at most ``max_pixel_m`` wide on the garment ``vertices``.
+
+    Each pixel of ``camera`` becomes ``k x k`` pixels of the result (the same image plane, centre
+    and depth range), so the two renders cover the same view. For a perspective camera the widest
+    footprint is the one at the farthest garment vertex of either view.
+
+    Args:
+        camera: ``dmap.geometry.camera.OrthographicCamera`` or ``PerspectiveCamera``.
+        vertices: ``(V, 3)`` the garment the pixels must resolve (world, metres).
+        max_pixel_m: the largest pixel footprint wanted.
+
+    Raises:
+        ValueError: ``max_pixel_m`` is not positive, or the camera is of another kind.
+    """
+    if not max_pixel_m > 0:
+        raise ValueError(f"max_pixel_m must be positive, got {max_pixel_m}")
+    v = np.asarray(vertices, np.float64)
+    depth = np.concatenate([camera.depth_of(v, view) for view in ("front", "back")])
+    widest = float(np.max(camera.metres_per_pixel(depth)))
+    k = max(1, math.ceil(widest / max_pixel_m - 1e-9))
+    k = min(k, max(1, MAX_FINE_SIDE // max(camera.height, camera.width)))
+    return scaled_camera(camera, k)
+
+
+def scaled_camera(camera: Any, k: int) -> Any:
+    """``camera`` with ``k`` times the pixels per side and ``k`` times smaller pixels.
+
+    Raises:
+        ValueError: ``k`` is below 1, or the camera has neither an ``extent`` (orthographic) nor a
+            ``focal`` (perspective).
+    """
+    if k < 1:
+        raise ValueError(f"the scale factor must be >= 1, got {k}")
+    fields = {"height": camera.height * k, "width": camera.width * k}
+    if hasattr(camera, "focal"):
+        fields["focal"] = camera.focal * k  # the width of a pixel at depth d is d / focal
+    elif not hasattr(camera, "extent"):  # an orthographic camera's extent spans the width: unchanged
+        raise ValueError(f"cannot scale a {type(camera).__name__}: expected an orthographic or a perspective camera")
+    return dataclasses.replace(camera, **fields)
+
+
+def describe(sample: Any) -> dict[str, Any]:
+    """What the error of a sample is plotted against; ``None`` for what the sample does not have.
+
+    Returns:
+        ``looseness_cm``: mean distance of the true garment's vertices to the body surface (cm;
+        needs ``body_vertices`` and ``body_faces``); ``view_deg``: the view's rotation about the
+        vertical axis (degrees, ``view_angle``); ``pose_deg``: the mean rotation of the posed bones
+        away from the A-pose (degrees, ``body_params["pose"]``, rotation vectors); ``motion``: the
+        kind of motion the pose was taken from (``info["motion"]``).
+    """
+    out: dict[str, Any] = {k: None for k in DESCRIPTORS}
+    body_v, body_f = getattr(sample, "body_vertices", None), getattr(sample, "body_faces", None)
+    if body_v is not None and body_f is not None:
+        from dmap.metrics import closest_on_surface
+
+        d, _ = closest_on_surface(np.asarray(sample.garment_vertices, np.float64), np.asarray(body_v), np.asarray(body_f))
+        out["looseness_cm"] = float(100.0 * d.mean())
+    view = getattr(sample, "view_angle", None)
+    if view is not None:
+        out["view_deg"] = float(math.degrees(view))
+    pose = (getattr(sample, "body_params", None) or {}).get("pose")
+    if pose is not None:
+        rotvec = np.asarray(pose, np.float64).reshape(-1, 3)
+        out["pose_deg"] = float(np.degrees(np.linalg.norm(rotvec, axis=1).mean()))
+    motion = (getattr(sample, "info", None) or {}).get("motion")
+    out["motion"] = None if motion is None else str(motion)
+    return out
