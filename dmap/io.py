@@ -31,24 +31,17 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 def load_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an RGB image as ``(3, H, W)`` float32 in [0, 1].
+    """Read a photo as ``(3, H, W)`` float32 RGB in [0, 1], with the checks of a photo
+    (``dmap.frontend.images.read_image``, ``docs/photo.md``): grayscale copied into RGB, 16-bit
+    divided by 65535, alpha composited over white, EXIF orientation applied, a huge photo reduced to
+    2048 pixels on its longer side; a file that is no image and one smaller than 128 pixels are refused.
 
     Raises:
-        InputError: the file is missing or not a readable image.
+        InputError: the file is missing, not a readable image, too large to decode or too small.
     """
-    import cv2
+    from dmap.frontend.images import read_image
 
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"input image {p} does not exist; give input=<path to a PNG or JPEG>")
-    data = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if data is None or data.size == 0:
-        raise InputError(f"cannot read {p} as an image; give a PNG or JPEG file")
-    if data.ndim == 2:
-        data = np.stack([data] * 3, axis=-1)
-    data = data[..., :3][..., ::-1]  # BGR(A) -> RGB
-    scale = 65535.0 if data.dtype == np.uint16 else 255.0
-    return np.ascontiguousarray((data.astype(np.float32) / scale).transpose(2, 0, 1))
+    return read_image(path).image
 
 
 def load_input(path: str | os.PathLike, registry: Any = None) -> ImageInput:
@@ -96,7 +89,9 @@ def load_context(path: str | os.PathLike, registry: Any = None, seed: int = 0) -
 
         return load_sample(p).to_context(seed)
     if p.suffix.lower() in IMAGE_SUFFIXES:
-        return RunContext(ImageInput(image=load_image(p), name=p.stem), seed=seed)
+        from dmap.frontend.images import load_photo
+
+        return RunContext(load_photo(p), seed=seed)  # the photo checks of load_image, and how it was loaded
     raise InputError(
         f"input {p} is neither an image ({', '.join(IMAGE_SUFFIXES)}), a synthetic sample (.npz) nor a case folder"
     )
