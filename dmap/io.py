@@ -29,6 +29,11 @@ from dmap.types import ImageInput, Reconstruction, RunContext
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
+RUN_FORMAT_VERSION = 1
+"""Version of a run folder's layout, written as ``format_version`` into ``summary.json`` and
+``body.json``. Version 1 is the first with ``body.json``; a folder without the key comes from an
+earlier dmap. Readers of run folders (``dmap.apps``) refuse other versions."""
+
 
 def load_image(path: str | os.PathLike) -> np.ndarray:
     """Read a photo as ``(3, H, W)`` float32 RGB in [0, 1], with the checks of a photo
@@ -132,7 +137,8 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
 
     Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment.glb`` (the same garment
     and the body, one glTF scene), ``garment_rest.obj`` (the final G_rest), ``pattern.json`` and
-    ``pattern.svg`` (G_rest's sewing pattern, ``dmap.output.pattern``), ``body.ply``, ``maps.npz``
+    ``pattern.svg`` (G_rest's sewing pattern, ``dmap.output.pattern``), ``body.ply``, ``body.json``
+    (the body model's name and parameters, :func:`body_record`), ``maps.npz``
     (U~, M~, the prior's U^, the final rest garment's M and z), ``summary.png`` (input, observations,
     the reconstruction over them, the pattern), ``summary.json`` (category, timings and the
     ``metrics`` given) and ``config.yaml``. It writes what it is given and computes nothing but
@@ -153,6 +159,7 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
         _write_meshes_and_maps(result, tmp)
         write_outputs(result, tmp)
         (tmp / "summary.json").write_text(json.dumps(_summary(result, metrics), indent=2) + "\n")
+        (tmp / "body.json").write_text(json.dumps(body_record(result.body), indent=2) + "\n")
         if config_yaml is not None:
             (tmp / "config.yaml").write_text(config_yaml)
         if out.exists():
@@ -194,6 +201,7 @@ def _summary(result: Reconstruction, metrics: Mapping[str, float] | None) -> dic
     """The content of ``summary.json``."""
     obs = result.observations
     summary: dict[str, Any] = {
+        "format_version": RUN_FORMAT_VERSION,
         "input": obs.input.name,
         "category": obs.segmentation.category,
         "num_vertices": int(np.asarray(result.garment.mesh.vertices).shape[0]),
@@ -202,3 +210,14 @@ def _summary(result: Reconstruction, metrics: Mapping[str, float] | None) -> dic
     if metrics is not None:
         summary["metrics"] = {k: float(v) for k, v in metrics.items()}
     return summary
+
+
+def body_record(body: Any) -> dict[str, Any]:
+    """The content of ``body.json``: ``format_version``, the body model's name (``model``) and its
+    parameters (``params``, ``BodyEstimate.params`` with every array as a nested list), enough to
+    rebuild the body with its model (for anny ``dmap.body.BodyModel.from_params``)."""
+    params = {}
+    for key, value in body.params.items():
+        value = np.asarray(value)
+        params[key] = value.item() if value.dtype.kind in "US" and value.ndim == 0 else value.tolist()
+    return {"format_version": RUN_FORMAT_VERSION, "model": str(body.model), "params": params}
