@@ -9,7 +9,7 @@ has its centre at ``(j + 0.5, i + 0.5)``, as COCO and the keypoint files of ``dm
 body points, then big toe, small toe and heel per foot). The confidence in [0, 1] is the heatmap
 peak's mass times the probability that the keypoint lies in the image: keypoints outside the framed
 garment's view (the head of a person photographed for a skirt) come with a low confidence and
-should be ignored by a fit (a threshold of 0.3 to 0.5 works on the synthetic renders).
+are set to confidence 0 (unknown) by :func:`estimate_keypoints` below :data:`CONFIDENCE_THRESHOLD`.
 """
 
 from __future__ import annotations
@@ -73,12 +73,17 @@ def estimate_person(image: np.ndarray, garment_mask: np.ndarray | None = None, w
 
 
 def estimate_keypoints(image: np.ndarray, garment_mask: np.ndarray | None = None,
-                       weights: str = DEFAULT_WEIGHTS, threads: int = 0) -> np.ndarray:
+                       weights: str = DEFAULT_WEIGHTS, threads: int = 0,
+                       min_confidence: float = CONFIDENCE_THRESHOLD) -> np.ndarray:
     """``(K, 3)`` float32 keypoints ``(column, row, confidence)`` of the person in ``image``.
 
-    See :func:`estimate_person` for the arguments; the rows follow ``dmap.body`` keypoint names.
+    See :func:`estimate_person` for the arguments; the rows follow ``dmap.body`` keypoint names. A
+    keypoint whose confidence is below ``min_confidence`` gets confidence 0 ("unknown" in the keypoint
+    convention of ``dmap.frontend.keypoints``), so a fit leaves it out.
     """
-    return estimate_person(image, garment_mask, weights, threads).keypoints
+    kp = estimate_person(image, garment_mask, weights, threads).keypoints.copy()
+    kp[kp[:, 2] < min_confidence, 2] = 0.0
+    return kp
 
 
 def keypoint_names(weights: str = DEFAULT_WEIGHTS) -> tuple[str, ...]:

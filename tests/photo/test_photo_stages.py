@@ -209,6 +209,7 @@ def test_estimate_keypoints_returns_rows_in_the_images_pixels(tiny_net_folder, p
     image, mask = photo
     kp = K.estimate_keypoints(image, mask, weights=str(tiny_net_folder))  # the real (untrained) network
     assert kp.shape == (23, 3) and kp.dtype == np.float32 and ((0 <= kp[:, 2]) & (kp[:, 2] <= 1)).all()
+    assert (K.estimate_keypoints(image, mask, weights=str(tiny_net_folder), min_confidence=1.01)[:, 2] == 0).all()
     monkeypatch.setattr(K, "_predictor", lambda weights, threads: _FixedKeypoints())
     kp = K.estimate_keypoints(image, mask)
     x0, y0, side, _ = garment_box(mask)
