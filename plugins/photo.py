@@ -208,8 +208,7 @@ class KeypointFitBodyEstimator:
             path = keypoints_file(c.keypoints.file, ctx.input.name)
             keypoints = read_keypoints(path, photo.size, file_scale(photo))
         else:
-            mask = person_mask_of(segmentation)
-            framed = check_keypoints(self.model(inp.image, segmentation.garment_mask if mask is None else mask),
+            framed = check_keypoints(self.model(inp.image, segmentation.garment_mask),
                                      f"keypoint model {c.keypoints.model}")
             keypoints = to_source_pixels(framed, to_photo)
         fit = fit_body(keypoints, photo.size, person_mask_of(photo_seg), photo_seg.garment_mask, c.fit,

@@ -18,7 +18,7 @@ The file (``docs/photo.md``, "Keypoint files")::
 order. With ``image_size`` the points are scaled to the image as dmap loaded it (a reduced huge
 photo); without it they must be in its pixels.
 
-A keypoint model is any function ``f(image (3, H, W) float RGB, mask (H, W) bool) -> (K, 3)`` in the
+A keypoint model is any function ``f(image (3, H, W) float RGB, garment_mask (H, W) bool) -> (K, 3)`` in the
 same convention, named ``"module:function"``; dmap imports it when the stage is built and runs it
 on the framed image (the frame its networks were trained in).
 """
@@ -149,7 +149,7 @@ def write_keypoints(path: str | os.PathLike, keypoints: np.ndarray, image_size: 
     return p
 
 
-def load_keypoint_model(spec: str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def load_keypoint_model(spec: str) -> Callable[..., np.ndarray]:
     """Import a keypoint function named ``"module:function"``.
 
     Raises:

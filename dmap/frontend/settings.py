@@ -57,7 +57,7 @@ class KeypointSettings:
     Attributes:
         source: :class:`KeypointSource`.
         file: a keypoint JSON file (``docs/photo.md``), or a folder holding ``<input name>.json``.
-        model: ``"module:function"`` of a keypoint function ``f(image (3, H, W), mask (H, W)) -> (K, 3)``
+        model: ``"module:function"`` of a keypoint function ``f(image (3, H, W), garment_mask (H, W)) -> (K, 3)``
             run on the framed image (column, row, confidence in its pixels; K and order of
             ``dmap.frontend.keypoints.KEYPOINT_NAMES``); imported when the stage is built.
         min_keypoints: fewest keypoints with a positive confidence the fit accepts.
