@@ -315,6 +315,28 @@ def test_joblib_launcher_two_workers_give_the_table_of_one_run(reference, tmp_pa
     assert "shard 0 of 2" in run.stderr and "shard 1 of 2" in run.stderr
 
 
+def test_the_slurm_launcher_config_composes():
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    from dmap.cli.config import compose
+
+    cfg = compose("evaluate", [f"data={FIXTURE}", "hydra/launcher=slurm", "hydra.launcher.partition=cpu"])
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("SlurmLauncher") and launcher.partition == "cpu"
+    assert launcher.cpus_per_task == 2 and launcher.timeout_min == 240
+
+
+@pytest.mark.slow
+def test_submitit_local_launcher_runs_the_shards(reference, tmp_path, cli_env):
+    """The submitit launcher's local executor: the path a SLURM run takes, without a cluster."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    out = tmp_path / "out"
+    run = subprocess.run([script("dmap-evaluate"), "-m", "hydra/launcher=submitit_local", f"data={FIXTURE}", "split=all",
+                          f"output_dir={out}", *CHEAP, "shard=0,1", "num_shards=2", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                         env=cli_env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert (out / "results.md").read_text() == (reference / "results.md").read_text()
+
+
 # ------------------------------------------------------------------------------------- interrupts
 def _processes() -> dict[int, tuple[int, str, str]]:
     """``{pid: (parent pid, state, command line)}`` from /proc."""
