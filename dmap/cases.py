@@ -629,6 +629,10 @@ def make_case(mesh: Any, body_params: Any, category: str, out_dir: str | os.Path
         trimesh.repair.fix_winding(tm)
         faces = np.asarray(tm.faces, np.int64)
     params = check_body_params(body_params, where)
+    try:
+        json.dumps(dict(info or {}))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where}: info must hold JSON values only ({exc})") from None
     case = GarmentCase(path=out, name=name or out.name, category=category, index=index or 0,
                        posed_vertices=vertices, mesh_faces=faces, body_params=params, view_angle=float(view_angle),
                        resolution=resolution, appearance_seed=int(appearance_seed), info=dict(info or {}))

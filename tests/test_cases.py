@@ -224,6 +224,10 @@ def test_make_case_refuses_a_garment_off_the_body_and_an_existing_folder(skirt, 
         make_case((skirt.posed_vertices, skirt.garment.mesh_faces), skirt.body_params, "skirt", tmp_path / "there")
     with pytest.raises(InputError, match="wrong keys"):
         make_case((skirt.posed_vertices, skirt.garment.mesh_faces), {"shape": []}, "skirt", tmp_path / "new")
+    with pytest.raises(InputError, match="info must hold JSON values"):
+        make_case((skirt.posed_vertices, skirt.garment.mesh_faces), skirt.body_params, "skirt", tmp_path / "new",
+                  info={"when": object()})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["there"]
 
 
 def test_reconstruct_bad_case_one_line_no_output(made, tmp_path, cli_env):
