@@ -239,6 +239,7 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
     learned = [(t, fs) for t, _, fs in rows if t.startswith("Learned mapping")
                and all((f / "results.json").is_file() for f in fs)]
     shared = shared_garments_section(learned) if len(learned) > 1 else ""
+    shared += spread_section([(t, fs) for t, fs in learned if t in WHOLE_SPLIT])
     images = image_model_sections(args)
     notes = "\n" + old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""  # hand-written, kept
     out.write_text(header + "\n".join(sections) + shared + images + notes)
@@ -320,6 +321,37 @@ def shared_garments_section(rows: list[tuple[str, list[Path]]]) -> str:
         name = title.split(": ", 1)[1] if ": " in title else title
         lines.append(f"| {name} | {cell('chamfer_cm')} | {cell('chamfer_points_cm')} | {cell('iou', 100, 2)} | "
                      f"{cell('normal_consistency')} | {'-' if title == rows[0][0] else f'{wins}/{len(common)}'} |")
+    return "\n".join(lines) + "\n"
+
+
+def spread_section(rows: list[tuple[str, list[Path]]]) -> str:
+    """The main rows' spread per category: median with its 95% bootstrap interval, and the IQR
+    (``dmap.evaluation.report.statistics``, seeded), over every garment of the split."""
+    import zlib
+
+    from dmap.evaluation.report import statistics
+
+    if not rows:
+        return ""
+    metrics = (("chamfer_cm", "CD (cm)", 1.0, 2), ("chamfer_points_cm", "CD pts (cm)", 1.0, 2),
+               ("iou", "IoU (%)", 100.0, 2), ("normal_consistency", "NC", 1.0, 3))
+    lines = ["\n## The main learned-mapping rows: spread over the split\n",
+             "Per category, each metric's median with its 95% bootstrap interval (percentile method, seeded) "
+             "in brackets, then the interquartile range; `n` garments.\n",
+             "| row | category | n | " + " | ".join(label for _, label, _, _ in metrics) + " |",
+             "|---|---|---|" + "---|" * len(metrics)]
+    for title, folders in rows:
+        results = merged_samples(folders)
+        name = title.split(": ", 1)[1] if ": " in title else title
+        for cat in (*CATEGORIES, "all"):
+            rs = [r for r in results if cat in ("all", r.category)]
+            cells = []
+            for key, _, scale, digits in metrics:
+                st = statistics([scale * r.metrics[key] for r in rs], zlib.crc32(f"{title}/{cat}/{key}".encode()))
+                lo, hi = st["ci95"] or (st["median"], st["median"])
+                cells.append(f"{st['median']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]; "
+                             f"IQR {st['q25']:.{digits}f}-{st['q75']:.{digits}f}")
+            lines.append(f"| {name if cat == CATEGORIES[0] else ''} | {cat} | {len(rs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
