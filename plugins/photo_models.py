@@ -97,9 +97,9 @@ class OnnxNormalConfig:
 
 
 def _predictor(cfg):
-    from dmap.photo.predict import PhotoPredictor
+    from dmap.photo.predict import shared_predictor
 
-    return PhotoPredictor(cfg.weights, threads=cfg.threads)
+    return shared_predictor(str(cfg.weights), int(cfg.threads))
 
 
 def _onnx_path(cfg) -> str:

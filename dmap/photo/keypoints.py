@@ -14,7 +14,6 @@ are set to confidence 0 (unknown) by :func:`estimate_keypoints` below :data:`CON
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import numpy as np
@@ -26,11 +25,10 @@ CONFIDENCE_THRESHOLD = 0.3
 """Below this confidence a keypoint is better left out of a fit."""
 
 
-@functools.lru_cache(maxsize=4)
 def _predictor(weights: str, threads: int) -> Any:
-    from dmap.photo.predict import PhotoPredictor
+    from dmap.photo.predict import shared_predictor
 
-    return PhotoPredictor(weights, threads=threads)
+    return shared_predictor(weights, threads)
 
 
 def _check_image(image: Any) -> np.ndarray:

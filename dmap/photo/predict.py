@@ -11,6 +11,7 @@ needs; the framer of the photo front end makes that crop for the later stages.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,9 @@ from dmap.types import CATEGORIES
 DEFAULT_WEIGHTS = "builtin://weights/photo-v1/photo_net"
 GARMENT_LABEL = 2
 FRAME_MARGIN = 0.08
+RECENT_RESULTS = 4
+"""Results a predictor remembers by the exact bytes of its input batch: the normal estimator and the
+keypoint function see the same framed image, and the network then runs once for both."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,9 @@ class PhotoOutputs:
 class PhotoPredictor:
     """A trained photo network on the CPU (or ``device``), in eval mode.
 
+    It remembers its last :data:`RECENT_RESULTS` results by the exact input bytes (a pure memo: the
+    same input gives the same output), so stages that run it on the same framed image share one pass.
+
     Args:
         net: a :class:`~dmap.photo.network.PhotoNet`, or a checkpoint folder / asset URI to load one from.
         threads: ``torch.set_num_threads`` (0 keeps torch's default).
@@ -81,6 +88,7 @@ class PhotoPredictor:
         meta = getattr(net, "metadata", {}) or {}
         self.image_size = int(meta.get("image_size", 128))
         self.keypoint_names: tuple[str, ...] = tuple(meta.get("keypoint_names", ()))
+        self._recent: dict[str, PhotoOutputs] = {}
 
     def predict_batch(self, images: np.ndarray) -> PhotoOutputs:
         """Run on ``(B, 3, H, W)`` float images in [0, 1] (H, W divisible by 16)."""
@@ -89,9 +97,18 @@ class PhotoPredictor:
         x = np.asarray(images, np.float32)
         if x.ndim != 4 or x.shape[1] != 3 or x.shape[2] % 16 or x.shape[3] % 16:
             raise InputError(f"the photo network takes (B, 3, H, W) images with H, W divisible by 16, got {x.shape}")
+        import hashlib
+
+        key = hashlib.sha1(np.ascontiguousarray(x).tobytes()).hexdigest()
+        if key in self._recent:  # the same framed image from another stage (normals, then keypoints)
+            return self._recent[key]
         with torch.inference_mode():
             out = self.net(torch.from_numpy(x).to(self.device))
-            return decode_outputs({k: v.cpu() for k, v in out.items()}, x.shape[-2:])
+            result = decode_outputs({k: v.cpu() for k, v in out.items()}, x.shape[-2:])
+        self._recent[key] = result
+        while len(self._recent) > RECENT_RESULTS:
+            self._recent.pop(next(iter(self._recent)))
+        return result
 
 
 def decode_outputs(out: dict[str, Any], size: tuple[int, int]) -> PhotoOutputs:
@@ -107,6 +124,13 @@ def decode_outputs(out: dict[str, Any], size: tuple[int, int]) -> PhotoOutputs:
     kp[..., 2] = kp[..., 2] * torch.sigmoid(out["in_image"])
     cat = torch.softmax(out["category"], dim=1)
     return PhotoOutputs(labels.numpy(), normals.numpy(), kp.numpy(), cat.numpy())
+
+
+@functools.lru_cache(maxsize=4)
+def shared_predictor(weights: str, threads: int = 0) -> PhotoPredictor:
+    """One :class:`PhotoPredictor` per weights for the whole process (the stages and the keypoint
+    function share it, and with it its memo of recent results)."""
+    return PhotoPredictor(weights, threads=threads)
 
 
 def resolve_folder(weights: str) -> str:

@@ -231,3 +231,18 @@ def test_estimate_keypoints_returns_rows_in_the_images_pixels(tiny_net_folder, p
     with pytest.raises(ModelFileError) as e:
         K.estimate_keypoints(image, weights="/nonexistent/photo_net")
     assert "train it with dmap-train task=photo" in _one_line(e)
+
+
+def test_the_predictor_runs_the_network_once_per_distinct_input(tiny_net_folder):
+    from dmap.photo.predict import RECENT_RESULTS, PhotoPredictor
+
+    p = PhotoPredictor(str(tiny_net_folder))
+    calls = []
+    p.net.register_forward_hook(lambda *_: calls.append(1))
+    x = np.random.default_rng(0).random((1, 3, SIZE, SIZE), dtype=np.float32)
+    a, b = p.predict_batch(x), p.predict_batch(x.copy())
+    assert len(calls) == 1 and np.array_equal(a.keypoints, b.keypoints)
+    for k in range(RECENT_RESULTS + 1):
+        p.predict_batch(x + k + 1e-3)
+    p.predict_batch(x)
+    assert len(calls) == RECENT_RESULTS + 3  # the first input was forgotten, so it ran again
