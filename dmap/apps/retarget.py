@@ -996,6 +996,7 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
     vertices, body_shape, body_pose = np.asarray(src.garment.vertices, np.float64), src.shape, src.pose
     previous_frame: int | None = None
     simulator: ClothSimulator | None = None
+    collider_model: Any = None
     out = []
     for target in targets:
         t0 = time.perf_counter()
@@ -1006,7 +1007,7 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
         if settings.method == RetargetMethod.simulate and simulator is not None and target.frame is not None:
             skinned, _ = skin_step(skinner, vertices, body_shape, body_pose, target)
             timing["skin"] = time.perf_counter() - t0
-            _follow_motion(simulator, skinner, target, previous_frame, motion)
+            _follow_motion(simulator, collider_model, target, previous_frame, motion)
             result = simulator.vertices
             timing["simulate"] = time.perf_counter() - t0 - timing["skin"]
         else:
@@ -1022,7 +1023,7 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
                 stats.update(diagnostics)
                 timing["relax"] = time.perf_counter() - t0 - timing["skin"]
             elif settings.method == RetargetMethod.simulate:
-                simulator = _start_simulation(skinned, src.rest, skinner, target, settings.simulate)
+                simulator, collider_model = _start_simulation(skinned, src.rest, skinner, target, settings.simulate)
                 result = simulator.vertices
                 timing["simulate"] = time.perf_counter() - t0 - timing["skin"]
         stats.update(quality(result, src.rest, collider))
@@ -1042,37 +1043,28 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
     return RetargetResult(src, tuple(out), settings, spec, seconds)
 
 
-def _collider_model(skinner: _Skinner, settings: SimulateSettings) -> Any:
-    from dmap.body import BodyModel
-
-    return skinner.model if settings.collider == "same" else BodyModel(settings.collider)
-
-
 def _start_simulation(skinned: np.ndarray, rest: GarmentMeshData, skinner: _Skinner, target: BodyTarget,
-                      settings: SimulateSettings) -> ClothSimulator:
-    """A simulator started from the skinned garment (inside vertices pushed out), settled on the target body."""
+                      settings: SimulateSettings) -> tuple[ClothSimulator, Any]:
+    """A simulator started from the skinned garment (its vertices inside the body pushed out as the
+    synthetic world's wrap pushes them), settled on the target body; and its collider's body model."""
+    from dmap.body import BodyModel
     from dmap.synth.wrap import WrapSettings, push_out
 
-    model = _collider_model(skinner, settings)
+    model = skinner.model if settings.collider == "same" else BodyModel(settings.collider)
     body = model.forward(target.shape, target.pose)
     collider = _Body(body.vertices, body.faces)
-    wrap = WrapSettings()
-    start = push_out(np.asarray(skinned, np.float64), collider, 0.0, wrap.clearance_push)
+    start = push_out(np.asarray(skinned, np.float64), collider, 0.0, WrapSettings().clearance_push)
     simulator = ClothSimulator(start, rest, collider, settings)
-    simulator.settings = settings  # type: ignore[attr-defined]
-    simulator.model = model  # type: ignore[attr-defined]
     for _ in range(settings.frames):
         simulator.frame()
-    return simulator
+    return simulator, model
 
 
-def _follow_motion(simulator: ClothSimulator, skinner: _Skinner, target: BodyTarget, previous: int | None,
-                   motion: Any) -> None:
-    """Simulate every motion frame after ``previous`` up to the target's frame, the body moving."""
-    model = simulator.model  # type: ignore[attr-defined]
-    first = 0 if previous is None else previous + 1
-    step = 1 if target.frame >= first else -1
-    for f in range(first if step > 0 else previous - 1, target.frame + step, step):
+def _follow_motion(simulator: ClothSimulator, model: Any, target: BodyTarget, previous: int, motion: Any) -> None:
+    """Simulate every motion frame after ``previous`` up to the target's frame (backwards for an
+    earlier one), the body moving from frame to frame."""
+    direction = 1 if target.frame >= previous else -1
+    for f in range(previous + direction, target.frame + direction, direction):
         simulator.frame(model.vertices(target.shape, motion.pose(f)))
 
 
@@ -1153,7 +1145,9 @@ def write_retarget(result: RetargetResult, out_dir: str | os.PathLike, config_ya
                                  "pose": frame.target.pose.tolist()}}
             (tmp / "body.json").write_text(json.dumps(record, indent=2) + "\n")
         else:
-            fps = float(result.motion.get("fps", 60)) if isinstance(result.motion, Mapping) else 60.0
+            from dmap.synth.motion import FPS
+
+            fps = float(result.motion.get("fps", FPS))
             write_animated_glb(tmp / "garment.glb", [f.garment for f in result.frames],
                                [f.body_vertices for f in result.frames], result.frames[0].body_faces, fps)
             files["frames"] = [f.target.frame for f in result.frames]

@@ -23,7 +23,7 @@ from dmap.testing import oracle_pipeline
 REPO = Path(__file__).resolve().parents[2]
 FIXTURE = REPO / "tests" / "fixtures" / "synth"
 DATA = REPO / "data" / "synth"
-POSE = {"upperleg01.L": [-0.5, 0.0, 0.0], "upperarm01.R": [0.0, 0.0, 0.5], "spine03": [0.2, 0.0, 0.0]}
+POSE = {"upperleg01.L": [-0.5, 0.0, 0.0], "upperarm01.R": [0.0, 0.0, -0.5], "spine03": [0.2, 0.0, 0.0]}
 """A pose change: the left leg forward, the right arm raised, the spine bent."""
 
 
