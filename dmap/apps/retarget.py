@@ -424,7 +424,7 @@ class _Skinner:
 
     def __init__(self, source: SourceGarment, settings: SkinningSettings) -> None:
         from dmap.body import BodyModel
-        from dmap.geometry.skinning import body_skinning, garment_skinning_weights
+        from dmap.geometry.skinning import garment_skinning_weights
 
         self.model = BodyModel(source.resolution)
         self.settings = settings
@@ -435,7 +435,6 @@ class _Skinner:
         self.weights = garment_skinning_weights(source.rest.vertices, base.rest_vertices, base.weights,
                                                 k=settings.k, smoothing=settings.smoothing, faces=self.faces,
                                                 body_mask=self.mask)
-        self._body_skinning = body_skinning
 
     def skinning(self, shape: Any, pose: np.ndarray) -> Any:
         """``dmap.geometry.skinning.BodySkinning`` of one body (cached)."""

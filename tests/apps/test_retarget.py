@@ -279,3 +279,17 @@ def test_settings_reject_bad_values():
         RetargetSettings(method="simlate")
     with pytest.raises(ConfigError, match="relax.iterations"):
         RetargetSettings(relax={"iterations": -1})
+
+
+@pytest.mark.slow
+def test_the_simulation_follows_a_motion_frame_by_frame(runs):
+    from dmap.synth.motion import make_motion
+
+    settings = RetargetSettings(method="simulate", simulate={"frames": 5})
+    result = retarget(runs("shirt"), motion=make_motion("turn", 40), frames=[30, 33], settings=settings)
+    first, second = result.frames
+    assert [f.target.frame for f in result.frames] == [30, 33]
+    assert first.stats["penetration_fraction"] < 0.01 and second.stats["penetration_fraction"] < 0.01
+    # the second frame is three simulated frames after the first, not a fresh settle: it is cheaper
+    assert second.seconds["simulate"] < first.seconds["simulate"]
+    assert np.linalg.norm(second.garment.vertices - first.garment.vertices, axis=1).max() > 0.002
