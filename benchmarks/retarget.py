@@ -91,7 +91,8 @@ def measure(path: Path, config, offset: int, methods: list[str], work: Path, log
                      "vertex_cm": 100 * float(np.linalg.norm(local - target[0], axis=1).mean()),
                      "penetration": float(frame.stats["penetration_fraction"]),
                      "strain_abs_mean": float(frame.stats["stretch_abs_mean"]),
-                     "seconds_per_frame": float(frame.seconds["total"])})
+                     "seconds_per_frame": float(frame.seconds["total"]),
+                     "cpu_seconds_per_frame": float(frame.seconds.get("cpu", np.nan))})
     for row in rows:
         log(f"{row['category']}/{row['index']} {row['motion']} {f1}->{f2} {row['method']:>8}: CD {row['chamfer_cm']:.3f} cm, "
             f"vertex {row['vertex_cm']:.3f} cm, {row['seconds_per_frame']:.2f} s/frame")
@@ -102,8 +103,8 @@ def table(rows: list[dict]) -> str:
     methods = list(dict.fromkeys(r["method"] for r in rows))
     categories = list(dict.fromkeys(r["category"] for r in rows))
     lines = ["| method | " + " | ".join(f"CD {c} (cm)" for c in categories) + " | CD all (cm) | vertex all (cm) | "
-             "penetration | mean abs strain | s / frame |",
-             "| --- |" + " --- |" * (len(categories) + 5)]
+             "penetration | mean abs strain | s / frame | CPU s / frame |",
+             "| --- |" + " --- |" * (len(categories) + 6)]
     for m in methods:
         mine = [r for r in rows if r["method"] == m]
         per = [np.mean([r["chamfer_cm"] for r in mine if r["category"] == c]) for c in categories]
@@ -111,8 +112,9 @@ def table(rows: list[dict]) -> str:
         strain = np.mean([r.get("strain_abs_mean", np.nan) for r in mine])
         lines.append(f"| {m} | " + " | ".join(f"{v:.2f}" for v in per)
                      + f" | {np.mean([r['chamfer_cm'] for r in mine]):.2f} | {np.mean([r['vertex_cm'] for r in mine]):.2f}"
-                     + (" | - | - | - |" if m == "none" else
-                        f" | {100 * pen:.2f}% | {100 * strain:.2f}% | {np.mean([r['seconds_per_frame'] for r in mine]):.1f} |"))
+                     + (" | - | - | - | - |" if m == "none" else
+                        f" | {100 * pen:.2f}% | {100 * strain:.2f}% | {np.mean([r['seconds_per_frame'] for r in mine]):.1f}"
+                        f" | {np.mean([r.get('cpu_seconds_per_frame', np.nan) for r in mine]):.1f} |"))
     return "\n".join(lines)
 
 

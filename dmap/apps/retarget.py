@@ -883,7 +883,9 @@ class RetargetFrame:
         stats: ``dmap.physics.drape_quality`` of the garment on the body (penetration, strain), plus
             ``strain_p99`` (99th percentile of the edges' ``|l / l_rest - 1|``), ``compress_max``,
             ``max_displacement_m`` (from the skinned garment) and the relaxation's diagnostics.
-        seconds: wall time of the frame per step (``skin``, ``relax`` / ``simulate``, ``total``).
+        seconds: wall time of the frame per step (``skin``, ``relax`` / ``simulate``, ``total``) and
+            the process's CPU time of the whole frame (``cpu``; the wall time on an idle machine,
+            the work being single threaded).
     """
 
     target: BodyTarget
@@ -998,7 +1000,7 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
     collider_model: Any = None
     out = []
     for target in targets:
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         timing: dict[str, float] = {}
         body = skinner.model.forward(target.shape, target.pose)
         collider = _Body(body.vertices, body.faces)
@@ -1028,6 +1030,7 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
         stats.update(quality(result, src.rest, collider))
         stats["max_displacement_m"] = float(np.linalg.norm(result - skinned, axis=1).max())
         timing["total"] = time.perf_counter() - t0
+        timing["cpu"] = time.process_time() - cpu0
         world = src.frame.to_world
         garment = dataclasses.replace(src.garment, vertices=world(result).astype(np.float32))
         out.append(RetargetFrame(target, garment, world(skinned).astype(np.float32), world(body.vertices),
