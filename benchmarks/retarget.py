@@ -15,6 +15,7 @@ Usage::
 
     python benchmarks/retarget.py                                   # 2 per category, offset 15
     python benchmarks/retarget.py --per-category 1 --methods skin,relax --out /tmp/retarget.json
+    python benchmarks/retarget.py --cache /tmp/drapes --methods relax --set relax.iterations=50
 
 Single threaded (torch and warp), one garment after another; writes a JSON of every row and prints
 a Markdown table of per-category means.
@@ -58,7 +59,8 @@ def replay(sample, config):
     return model, shape, motion, frame, rng
 
 
-def measure(path: Path, config, offset: int, methods: list[str], work: Path, log) -> list[dict]:
+def measure(path: Path, config, offset: int, methods: list[str], work: Path, log, cache: Path | None = None,
+            settings=None) -> list[dict]:
     from dmap.apps.retarget import SourceGarment, retarget
     from dmap.io import load_context, write_reconstruction
     from dmap.metrics import chamfer_distance_cm
@@ -69,22 +71,31 @@ def measure(path: Path, config, offset: int, methods: list[str], work: Path, log
     sample = ctx.ground_truth
     model, shape, motion, f1, rng = replay(sample, config)
     f2 = f1 + offset if f1 + offset < motion.num_frames else f1 - offset
-    t0 = time.perf_counter()
-    truth = drape(sample.garment, model, shape, motion, f2, DrapeSettings(), rng)
-    drape_seconds = time.perf_counter() - t0
+    stored = None if cache is None else cache / f"{sample.category}_{sample.index:06d}_{f2:03d}.npz"
+    if stored is not None and stored.is_file():  # the drape of an earlier run of this script
+        with np.load(stored) as data:
+            truth_vertices, drape_seconds, drape_per_frame = data["vertices"], float(data["seconds"]), float(data["per_frame"])
+    else:
+        t0 = time.perf_counter()
+        truth = drape(sample.garment, model, shape, motion, f2, DrapeSettings(), rng)
+        drape_seconds = time.perf_counter() - t0
+        truth_vertices, drape_per_frame = truth.vertices, float(truth.stats["seconds_per_frame"])
+        if stored is not None:
+            stored.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(stored, vertices=truth_vertices, seconds=drape_seconds, per_frame=drape_per_frame)
     folder = write_reconstruction(oracle_pipeline().run(ctx), work / f"{sample.category}_{sample.index:06d}")
     source = SourceGarment.load(folder)
     faces = np.asarray(sample.garment.mesh_faces)
-    target = (np.asarray(truth.vertices, np.float64), faces)
+    target = (np.asarray(truth_vertices, np.float64), faces)
     rows = []
     base = {"category": sample.category, "index": sample.index, "motion": motion.kind, "from_frame": f1,
-            "to_frame": f2, "vertices": int(len(truth.vertices)), "drape_seconds": round(drape_seconds, 2),
-            "drape_seconds_per_frame": round(float(truth.stats["seconds_per_frame"]), 4)}
+            "to_frame": f2, "vertices": int(len(truth_vertices)), "drape_seconds": round(drape_seconds, 2),
+            "drape_seconds_per_frame": round(drape_per_frame, 4)}
     still = np.asarray(source.garment.vertices, np.float64)
     rows.append({**base, "method": "none", "chamfer_cm": chamfer_distance_cm((still, faces), target),
                  "vertex_cm": 100 * float(np.linalg.norm(still - target[0], axis=1).mean()), "seconds_per_frame": 0.0})
     for method in methods:
-        result = retarget(source, motion=motion, frames=[f2], method=method)
+        result = retarget(source, motion=motion, frames=[f2], method=method, settings=settings)
         frame = result.frames[0]
         local = np.asarray(source.frame.to_local(frame.garment.vertices), np.float64)
         rows.append({**base, "method": method, "chamfer_cm": chamfer_distance_cm((local, faces), target),
@@ -127,6 +138,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--offset", type=int, default=15, help="frames between the sample's frame and the target")
     parser.add_argument("--methods", default="skin,relax,simulate")
     parser.add_argument("--out", default=None, help="JSON file of every row")
+    parser.add_argument("--cache", default=None, help="folder keeping the simulated drapes of the target frames "
+                        "(a later run with other settings reuses them)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a retarget setting, e.g. --set relax.iterations=50 (dmap.apps.retarget.RetargetSettings)")
     args = parser.parse_args(argv)
 
     import torch
@@ -134,7 +149,22 @@ def main(argv: list[str] | None = None) -> None:
     from dmap.synth.dataset import SyntheticDataset
     from dmap.synth.generate import SynthConfig
 
+    from dmap._settings import leaf_settings, parse_value
+    from dmap.apps.retarget import RetargetSettings
+
     torch.set_num_threads(1)
+    changes: dict = {}
+    known = leaf_settings(RetargetSettings)
+    for item in args.set:
+        key, _, text = item.partition("=")
+        if key not in known:
+            parser.error(f"--set {key}: not a retarget setting; known: {', '.join(known)}")
+        node = changes
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = parse_value(known[key][0], text)
+    settings = RetargetSettings(**changes)
     config = SynthConfig(**json.loads((Path(args.data) / "synth_config.json").read_text()))
     rows: list[dict] = []
     log = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
@@ -142,7 +172,8 @@ def main(argv: list[str] | None = None) -> None:
         for category in args.categories.split(","):
             items = SyntheticDataset(args.data, [category], args.split).items[: args.per_category]
             for _, _, path in items:
-                rows += measure(path, config, args.offset, args.methods.split(","), Path(work), log)
+                rows += measure(path, config, args.offset, args.methods.split(","), Path(work), log,
+                                None if args.cache is None else Path(args.cache), settings)
                 if args.out:
                     Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
     print(table(rows))
