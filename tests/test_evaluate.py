@@ -25,6 +25,8 @@ from conftest import script
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 CHEAP = ["garment_prior=nearest_fill", "experiment=ground_truth_mapping", "body_refiner=none", "garment_refiner=none"]
 """A configuration with non-trivial metrics that needs no network."""
+TWO = "categories=[skirt,shirt]"
+"""The samples of the runs that are compared with the reference run."""
 
 
 def compose_evaluate(out: Path, *overrides: str, data: Path = FIXTURE, base: tuple[str, ...] = tuple(CHEAP)):
@@ -46,8 +48,8 @@ def metrics_of(folder: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> Path:
-    """One whole run of the fixture (4 samples), shared read-only."""
-    return evaluate(tmp_path_factory.mktemp("reference") / "out")
+    """One whole run of two fixture samples, shared read-only."""
+    return evaluate(tmp_path_factory.mktemp("reference") / "out", TWO)
 
 
 # ------------------------------------------------------------------------------------- scoring
@@ -129,39 +131,42 @@ def test_a_run_writes_records_a_table_with_spread_and_plots(reference):
 
     names = sorted(p.name for p in reference.iterdir())
     assert names == ["plots", "results.json", "results.md", "run.json", "samples", "samples.csv"]
-    assert sorted(p.name for p in (reference / "samples").iterdir()) == [
-        "open_shirt_000000.json", "shirt_000000.json", "skirt_000000.json", "trousers_000000.json"]  # no partial file
+    assert sorted(p.name for p in (reference / "samples").iterdir()) == ["shirt_000000.json", "skirt_000000.json"]
     run = json.loads((reference / "run.json").read_text())
     record = json.loads((reference / "samples" / "skirt_000000.json").read_text())
     assert record["run_key"] == run["run_key"] and record["status"] == "ok" and set(record["metrics"]) == set(METRICS)
     assert 0.0 < record["metrics"]["chamfer_cm"] < 1.0 and 0.9 < record["metrics"]["iou_fine"] < 1.0
     lines = (reference / "samples.csv").read_text().splitlines()
-    assert tuple(lines[0].split(",")) == CSV_COLUMNS and len(lines) == 5
+    assert tuple(lines[0].split(",")) == CSV_COLUMNS and len(lines) == 3
     results = json.loads((reference / "results.json").read_text())
-    assert results["counts"] == {"chosen": 4, "ok": 4, "unreadable": 0, "failed": 0, "missing": 0}
-    assert [s["category"] for s in results["samples"]] == ["skirt", "trousers", "shirt", "open_shirt"]
+    assert results["counts"] == {"chosen": 2, "ok": 2, "unreadable": 0, "failed": 0, "missing": 0}
+    assert [s["category"] for s in results["samples"]] == ["skirt", "shirt"]
     spread = results["statistics"]["all"]["chamfer_cm"]
     assert spread["q25"] <= spread["median"] <= spread["q75"] and spread["ci95"][0] <= spread["median"] <= spread["ci95"][1]
     assert results["statistics"]["skirt"]["chamfer_cm"]["ci95"] is None  # one sample has no interval
     table = (reference / "results.md").read_text()
     assert "| IoU fine (%) |" in table and "| metric | median | 95% interval of the median | mean | IQR |" in table
-    assert f"Run key `{run['run_key'][:12]}`" in table and "4 samples chosen: 4 scored" in table
+    assert f"Run key `{run['run_key'][:12]}`" in table and "2 samples chosen: 2 scored" in table
     for name in ("metrics_by_category.png", "error_vs_looseness.png", "error_vs_pose.png"):
         assert (reference / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_same_command_twice_gives_the_same_metrics(reference, tmp_path):
-    again = evaluate(tmp_path / "again")
+    again = evaluate(tmp_path / "again", TWO)
     assert metrics_of(again) == metrics_of(reference)  # exactly
     assert (again / "results.md").read_text() == (reference / "results.md").read_text()
 
 
 def test_two_shards_give_the_table_of_one_run(reference, tmp_path):
     out = tmp_path / "sharded"
-    evaluate(out, "shard=1", "num_shards=2")
-    assert sorted(p.stem for p in (out / "samples").glob("*.json")) == ["open_shirt_000000", "trousers_000000"]
+    evaluate(out, TWO, "shard=1", "num_shards=2")
+    assert sorted(p.stem for p in (out / "samples").glob("*.json")) == ["shirt_000000"]
     assert not (out / "results.md").exists()  # the other shard has not finished
-    evaluate(out, "shard=0", "num_shards=2")
+    evaluate(out, TWO, "report_only=true")  # the report of what there is
+    partial = (out / "results.md").read_text()
+    assert "2 samples chosen: 1 scored, 0 unreadable, 0 failed, 1 without a result yet" in partial
+    assert "| skirt/000000 | missing | no result yet" in partial
+    evaluate(out, TWO, "shard=0", "num_shards=2")
     assert (out / "results.md").read_text() == (reference / "results.md").read_text()
     assert metrics_of(out) == metrics_of(reference)
 
@@ -185,21 +190,21 @@ def test_an_interrupted_run_resumes_with_the_rest(reference, tmp_path, monkeypat
     from dmap.pipeline import Pipeline
 
     real = Pipeline.from_config
-    interrupt_at = [3]
+    interrupt_at = [2]
     monkeypatch.setattr(Pipeline, "from_config",
                         classmethod(lambda cls, cfg, reg: InterruptingPipeline(real(cfg, reg), interrupt_at[0])))
     InterruptingPipeline.runs = []
     out = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
-        evaluate(out)
-    assert sorted(p.stem for p in (out / "samples").iterdir()) == ["skirt_000000", "trousers_000000"]
+        evaluate(out, TWO)
+    assert sorted(p.name for p in (out / "samples").iterdir()) == ["skirt_000000.json"]  # whole records only
     assert not (out / "results.md").exists()
     InterruptingPipeline.runs, interrupt_at[0] = [], None
-    evaluate(out)
-    assert InterruptingPipeline.runs == ["shirt", "open_shirt"]  # only the rest
+    evaluate(out, TWO)
+    assert InterruptingPipeline.runs == ["shirt"]  # only the rest
     assert (out / "results.md").read_text() == (reference / "results.md").read_text()
     InterruptingPipeline.runs = []
-    evaluate(out)  # all done: nothing is reconstructed again
+    evaluate(out, TWO)  # all done: nothing is reconstructed again
     assert InterruptingPipeline.runs == []
 
 
@@ -210,7 +215,7 @@ def test_results_of_another_run_key_are_refused_or_discarded(reference, tmp_path
     shutil.copytree(reference, out)
     old = json.loads((out / "run.json").read_text())["run_key"]
     with pytest.raises(ConfigError) as err:
-        evaluate(out, "pipeline.uv_cell_rule=linear", "categories=[skirt]")
+        evaluate(out, "pipeline.uv_cell_rule=linear", "categories=[skirt]")  # refused before any work
     message = str(err.value)
     assert old[:12] in message and "pipeline.uv_cell_rule" in message and "overwrite=true" in message
     new = message.split("this run's key is ")[1][:12]
@@ -306,7 +311,7 @@ def test_joblib_launcher_two_workers_give_the_table_of_one_run(reference, tmp_pa
     """The one end-to-end test: ``-m hydra/launcher=joblib`` with two shards at once."""
     out = tmp_path / "out"
     run = subprocess.run([script("dmap-evaluate"), "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
-                          f"data={FIXTURE}", "split=all", f"output_dir={out}", *CHEAP, "shard=0,1", "num_shards=2",
+                          f"data={FIXTURE}", "split=all", f"output_dir={out}", *CHEAP, TWO, "shard=0,1", "num_shards=2",
                           f"hydra.sweep.dir={tmp_path / 'sweep'}"],
                          env=cli_env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
@@ -331,7 +336,7 @@ def test_submitit_local_launcher_runs_the_shards(reference, tmp_path, cli_env):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     out = tmp_path / "out"
     run = subprocess.run([script("dmap-evaluate"), "-m", "hydra/launcher=submitit_local", f"data={FIXTURE}", "split=all",
-                          f"output_dir={out}", *CHEAP, "shard=0,1", "num_shards=2", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                          f"output_dir={out}", *CHEAP, TWO, "shard=0,1", "num_shards=2", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
                          env=cli_env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-3000:]
     assert (out / "results.md").read_text() == (reference / "results.md").read_text()

@@ -68,15 +68,20 @@ class SampleSource(Protocol):
         """
 
 
+def _category_folders(root: Path) -> list[str]:
+    from dmap.types import CATEGORIES
+
+    return [c for c in CATEGORIES if (root / c).is_dir()]
+
+
 class SyntheticSource:
     """dmap's synthetic dataset: ``<root>/<category>/<index:06d>.npz`` (``dmap.synth.dataset``)."""
 
     name = "synthetic"
 
     def accepts(self, root: Path) -> bool:
-        from dmap.types import CATEGORIES
-
-        return any((root / c).is_dir() for c in CATEGORIES)
+        """Whether a category folder of ``root`` holds a sample file."""
+        return any(next((root / c).glob("[0-9]*.npz"), None) is not None for c in _category_folders(root))
 
     def refs(self, root: Path, split: str | None, categories: Sequence[str] | None) -> list[SampleRef]:
         from dmap.synth.dataset import SyntheticDataset, load_sample
@@ -90,7 +95,8 @@ _SOURCES: list[SampleSource] = [SyntheticSource()]
 
 
 def register_source(source: SampleSource) -> None:
-    """Add a folder format; sources are tried in the order they were added, the built-in first.
+    """Add a folder format; sources are tried in the order they were added, the built-in first (it
+    accepts a folder only if a category folder in it holds a ``<index>.npz``).
 
     Raises:
         ValueError: a source of that name is registered.
@@ -118,6 +124,8 @@ def find_source(root: str | os.PathLike) -> SampleSource:
     for source in _SOURCES:
         if source.accepts(root):
             return source
+    if _category_folders(root):  # a synthetic dataset without samples (yet): "no samples in ... for split"
+        return _SOURCES[0]
     names = ", ".join(s.name for s in _SOURCES)
     raise InputError(f"no samples in {root}: it is not a dataset folder of a known format ({names}; "
                      "a synthetic dataset has one folder per category, e.g. skirt/000000.npz)")
