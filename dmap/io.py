@@ -131,8 +131,22 @@ def write_obj_with_pattern(path: Path, mesh: Any) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def _write_photo_overlay(result: Reconstruction, photo: Any, path: Path) -> None:
+    """``overlay.png``: a photo input's reconstruction over the whole photo (nothing for other inputs)."""
+    import cv2
+
+    from dmap.frontend.overlay import reconstruction_overlay
+    from dmap.frontend.types import PhotoInput
+
+    if not isinstance(photo, PhotoInput) or result.observations.camera is None:
+        return
+    image = reconstruction_overlay(result, photo)
+    if not cv2.imwrite(str(path), np.ascontiguousarray(image[..., ::-1])):
+        raise OSError(f"could not write {path}")
+
+
 def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, config_yaml: str | None = None,
-                         metrics: Mapping[str, float] | None = None) -> Path:
+                         metrics: Mapping[str, float] | None = None, photo: Any = None) -> Path:
     """Write a reconstruction's files atomically into ``out_dir`` (``docs/outputs.md`` describes them).
 
     Files: ``garment.obj`` (final garment with its pattern as UVs), ``garment.glb`` (the same garment
@@ -149,6 +163,8 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
         out_dir: the folder (created; its files are replaced).
         config_yaml: the composed configuration, written as ``config.yaml`` when given.
         metrics: metric name -> value, written into ``summary.json`` when given.
+        photo: the input when it was a photo (``dmap.frontend.types.PhotoInput``): ``overlay.png``,
+            the reconstruction drawn over the whole photo (``dmap.frontend.overlay``), is added.
     """
     from dmap.output import write_outputs
 
@@ -160,6 +176,8 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
         write_outputs(result, tmp)
         (tmp / "summary.json").write_text(json.dumps(_summary(result, metrics), indent=2) + "\n")
         (tmp / "body.json").write_text(json.dumps(body_record(result.body), indent=2) + "\n")
+        if photo is not None:
+            _write_photo_overlay(result, photo, tmp / "overlay.png")
         if config_yaml is not None:
             (tmp / "config.yaml").write_text(config_yaml)
         if out.exists():

@@ -18,7 +18,7 @@ from dmap.testing import oracle_pipeline, true_rest_garment
 
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 SVG = "{http://www.w3.org/2000/svg}"
-FILES = ["body.ply", "config.yaml", "garment.glb", "garment.obj", "garment_rest.obj", "maps.npz", "pattern.json",
+FILES = ["body.json", "body.ply", "config.yaml", "garment.glb", "garment.obj", "garment_rest.obj", "maps.npz", "pattern.json",
          "pattern.svg", "summary.json", "summary.png"]
 
 
@@ -157,3 +157,25 @@ def test_the_run_dir_follows_output_dir_only_when_chosen():
     assert add(["input=x.png"]) == ["input=x.png"]
     assert add(["output_dir=out", "hydra.run.dir=run"]) == ["output_dir=out", "hydra.run.dir=run"]
     assert add(["-m", "output_dir=out"]) == ["-m", "output_dir=out"]
+
+
+def test_a_photo_input_adds_the_overlay_and_other_inputs_do_not(result, written, tmp_path):
+    from dmap.frontend.types import PhotoInput
+
+    assert not (written / "overlay.png").exists()  # a synthetic sample: no photo to draw on
+    image = np.asarray(result.observations.framing.input.image, np.float32)
+    photo = PhotoInput(image=image, name="photo", original_size=image.shape[1:])
+    out = write_reconstruction(result, tmp_path / "photo", photo=photo)
+    overlay = cv2_read(out / "overlay.png")
+    assert overlay.shape == (*image.shape[1:], 3)
+    drawn = np.abs(overlay.astype(np.float32) / 255 - image.transpose(1, 2, 0)[..., ::-1]).max(axis=2) > 0.05
+    garment = np.asarray(result.observations.segmentation.garment_mask, bool)
+    assert drawn[garment].mean() > 0.5 and drawn[~garment].mean() < drawn[garment].mean()
+
+
+def cv2_read(path):
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert image is not None, path
+    return image

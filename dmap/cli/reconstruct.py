@@ -46,7 +46,8 @@ def run(cfg: Any) -> Path:
     pipeline = Pipeline.from_config(cfg, registry)
     result = pipeline.run(ctx, log=lambda line: print(line, file=sys.stderr))
     metrics = None if ctx.ground_truth is None else score(result.garment.mesh, ctx.ground_truth)
-    write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False), metrics=metrics)
+    write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False), metrics=metrics,
+                         photo=ctx.input)
     print(f"wrote {out_dir}")
     return out_dir
 
