@@ -24,7 +24,9 @@ UNKEYED = ("data", "split", "categories", "per_category", "title", "output_dir",
 """Top-level keys of the ``evaluate`` config that choose the samples, the output or the run mode."""
 
 SPEED_ONLY = ("threads", "progress")
-"""Setting names (at any depth) that change the speed or the console output, not the result."""
+"""Setting names (at any depth) that change the speed or the console output, not the result (the
+thread count moves the refiners' results in the last digits: their torch reductions sum in another
+order; ``docs/evaluation.md``)."""
 
 _LOCATION_NAME = re.compile(r"(weights|model|path|onnx|bundle|checkpoint)", re.IGNORECASE)
 

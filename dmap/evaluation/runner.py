@@ -49,8 +49,8 @@ def evaluate_sample(pipeline: Any, ref: Any, run_key: str, seed: int = 0, digest
 
     Returns:
         ``{"name", "category", "index", "source", "sample_sha256", "run_key", "status", "error",
-        "metrics", "descriptors", "seconds", "score_seconds"}``; ``status`` is ``ok``,
-        ``unreadable`` or ``failed``.
+        "metrics", "descriptors", "seconds", "score_seconds"}`` and, for a scored sample,
+        ``torch_threads``; ``status`` is ``ok``, ``unreadable`` or ``failed``.
 
     Raises:
         ConfigError, ModelFileError: the configuration or its weights cannot run at all.
@@ -78,7 +78,15 @@ def evaluate_sample(pipeline: Any, ref: Any, run_key: str, seed: int = 0, digest
     except Exception as exc:  # one sample's failure is recorded; the run goes on
         return {**record, "status": "failed", "error": _one_line(exc), "seconds": time.perf_counter() - t0}
     return {**record, "metrics": metrics, "descriptors": descriptors, "seconds": t1 - t0,
-            "score_seconds": time.perf_counter() - t1}
+            "score_seconds": time.perf_counter() - t1, "torch_threads": _torch_threads()}
+
+
+def _torch_threads() -> int | None:
+    """torch's intra-op thread count, which the refiners' results depend on in the last digits."""
+    import sys
+
+    torch = sys.modules.get("torch")  # only if the pipeline imported it
+    return int(torch.get_num_threads()) if torch is not None else None
 
 
 def evaluate_shard(make_pipeline: Callable[[], Any], refs: Sequence[Any], folder: Any, run_key: str, seed: int = 0,
