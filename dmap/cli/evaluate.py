@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from dmap.cli.common import fail, quote_override, run_hydra_job
+from dmap.cli.reconstruct import with_run_dir_in_output_dir
 
 CONFIG_NAME = "evaluate"
 SAMPLE_KEYS = ("data", "split", "categories", "per_category", "title", "output_dir", "shard", "num_shards",
@@ -218,6 +219,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     signal.signal(signal.SIGTERM, _interrupt)
     if _uses_legacy_options(argv):
         argv = legacy_overrides(argv)
+    argv = with_run_dir_in_output_dir(argv)  # a single run's log goes with its results
 
     def job(cfg: Any) -> Path:
         from hydra.core.hydra_config import HydraConfig
