@@ -67,17 +67,14 @@ def run(cfg: Any, overrides: Sequence[str] = ()) -> Path:
         InputError: no samples, no results to report, or none of the chosen samples could be scored.
         ConfigError: the output folder holds results of another run key.
     """
-    from omegaconf import OmegaConf
-
     from dmap.cli.config import require_values, store_configs
     from dmap.errors import InputError
-    from dmap.evaluation.report import collect, write_report
+    from dmap.evaluation.report import collect
     from dmap.evaluation.runkey import run_key
     from dmap.evaluation.runner import evaluate_shard
     from dmap.evaluation.samples import choose_refs, shard
     from dmap.evaluation.store import ResultsFolder
     from dmap.pipeline import Pipeline
-    from dmap.registry import STAGES
 
     registry = store_configs()
     require_values(cfg, ["output_dir"])
@@ -107,6 +104,22 @@ def run(cfg: Any, overrides: Sequence[str] = ()) -> Path:
         _log(f"{missing} of {len(rows)} chosen samples have no result yet; the shard that finishes last writes "
              "the report (or run again with report_only=true)")
         return folder.root
+    _report(cfg, choice, key, folder, rows, overrides)
+    return folder.root
+
+
+def _report(cfg: Any, choice: SampleChoice, key: Any, folder: Any, rows: Sequence[Any], overrides: Sequence[str]) -> None:
+    """Write and print the report of the chosen samples' rows.
+
+    Raises:
+        InputError: none of them could be scored (after the report is written).
+    """
+    from omegaconf import OmegaConf
+
+    from dmap.errors import InputError
+    from dmap.evaluation.report import write_report
+    from dmap.registry import STAGES
+
     reconstruction = [o for o in overrides if _key(o) not in SAMPLE_KEYS and not _key(o).startswith("hydra")]
     title = cfg.title or (" ".join(reconstruction) or "defaults")
     chosen = {s: cfg[s].name for s in STAGES}
@@ -127,7 +140,6 @@ def run(cfg: Any, overrides: Sequence[str] = ()) -> Path:
     if counts["ok"] < len(rows):
         _log(f"{len(rows) - counts['ok']} of {len(rows)} chosen samples were not scored (see the table's last section "
              f"and {folder.root / 'samples.csv'})")
-    return folder.root
 
 
 def _log(line: str) -> None:
