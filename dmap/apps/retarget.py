@@ -113,7 +113,10 @@ class RelaxSettings:
     """The physics relaxation (:func:`relax_garment`).
 
     Attributes:
-        iterations: L-BFGS iterations on the garment's vertices, at most.
+        iterations: L-BFGS iterations on the garment's vertices, at most. 50 came closer to the
+            synthetic world's drape than 200 (0.68 against 0.74 cm of CD on 8 validation garments,
+            ``docs/retargeting.md``): more iterations slide further along the fabric's soft modes
+            towards the static equilibrium of the energy model, which a moving garment does not reach.
         refresh: iterations between two searches of each vertex's closest body face (the plane of
             its collision term).
         tolerance: the relaxation stops once no vertex's force exceeds this fraction of a mean
@@ -130,7 +133,7 @@ class RelaxSettings:
             iterations stops the relaxation with an error (divergence).
     """
 
-    iterations: int = 200
+    iterations: int = 50
     refresh: int = 20
     tolerance: float = 1e-3
     strain: float = 1.0
