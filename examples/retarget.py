@@ -97,10 +97,10 @@ def picture(run: Path, posed, walk, path: Path) -> None:
 
 def posed_skinned_inside(posed) -> np.ndarray:
     """World positions of the skinned garment's vertices inside the new body."""
-    from dmap.apps.retarget import _Body
+    from dmap.apps.retarget import BodyMesh
 
     frame = posed.frames[0]
-    body = _Body(frame.body_vertices, frame.body_faces)
+    body = BodyMesh(frame.body_vertices, frame.body_faces)
     return frame.skinned[body.inside(frame.skinned)]
 
 

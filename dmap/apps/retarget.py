@@ -55,6 +55,7 @@ from dmap.errors import ConfigError, InputError, NumericalError
 from dmap.types import GarmentMeshData
 
 __all__ = [
+    "BodyMesh",
     "BodyTarget",
     "ClothSimulator",
     "RelaxSettings",
@@ -520,7 +521,7 @@ def skin_step(skinner: _Skinner, vertices: np.ndarray, shape: Any, pose: np.ndar
 # --------------------------------------------------------------------------------------------------
 
 
-class _Body:
+class BodyMesh:
     """A body mesh as the relaxation's collider and for the quality measures.
 
     The collision's tangent plane at a garment vertex is the plane of the body face that holds its
@@ -607,7 +608,7 @@ class _Energy:
         return (s.strain * strain_energy(x, self.strain_rest, m) + s.bending * bending_energy(x, self.rest, m)
                 + s.gravity * gravity_energy(x, self.rest, m))
 
-    def collision(self, x: Any, body: _Body, faces: np.ndarray, keep: Any = None) -> Any:
+    def collision(self, x: Any, body: BodyMesh, faces: np.ndarray, keep: Any = None) -> Any:
         """The weighted cubic penalty ``k relu(eps - d)^3`` of ``dmap.physics.collision_energy``, with
         ``d`` the distance in front of each vertex's body face ``faces``, over the ``keep`` vertices."""
         import torch
@@ -619,7 +620,7 @@ class _Energy:
         return self.settings.collision * penalty.sum()
 
 
-def _balance_load(energy: _Energy, previous: np.ndarray, body: _Body, rotations: np.ndarray) -> np.ndarray:
+def _balance_load(energy: _Energy, previous: np.ndarray, body: BodyMesh, rotations: np.ndarray) -> np.ndarray:
     """The residual force of the garment ``previous`` on ``body`` (strain, bending, gravity and the
     collision of the vertices outside the body), turned by ``rotations``: ``(V, 3)`` per-vertex loads."""
     import torch
@@ -631,7 +632,7 @@ def _balance_load(energy: _Energy, previous: np.ndarray, body: _Body, rotations:
     return np.einsum("vab,vb->va", rotations, gradient.numpy())
 
 
-def relax_garment(start: np.ndarray, rest_mesh: GarmentMeshData, body: _Body, settings: RelaxSettings,
+def relax_garment(start: np.ndarray, rest_mesh: GarmentMeshData, body: BodyMesh, settings: RelaxSettings,
                   load: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, float]]:
     """Relax a garment on a body with dmap's cloth energies (L-BFGS on the vertices).
 
@@ -713,7 +714,7 @@ def relax_garment(start: np.ndarray, rest_mesh: GarmentMeshData, body: _Body, se
     return result, diagnostics
 
 
-def _project_out(points: np.ndarray, body: _Body, clearance: float) -> tuple[np.ndarray, int]:
+def _project_out(points: np.ndarray, body: BodyMesh, clearance: float) -> tuple[np.ndarray, int]:
     """Move the points inside the body to ``clearance`` outside its nearest surface point."""
     from dmap.synth.wrap import push_out
 
@@ -765,7 +766,7 @@ class ClothSimulator:
         settings: substeps and iterations (:class:`SimulateSettings`).
     """
 
-    def __init__(self, start: np.ndarray, rest_mesh: GarmentMeshData, collider: _Body, settings: SimulateSettings) -> None:
+    def __init__(self, start: np.ndarray, rest_mesh: GarmentMeshData, collider: BodyMesh, settings: SimulateSettings) -> None:
         from dmap._warp import init_warp
         from dmap.synth.drape import DrapeSettings
         from dmap.synth.patterns import CATEGORY_SCALE
@@ -924,7 +925,7 @@ class RetargetResult:
         return self.frames[-1].garment
 
 
-def quality(vertices: np.ndarray, rest_mesh: GarmentMeshData, body: _Body) -> dict[str, float]:
+def quality(vertices: np.ndarray, rest_mesh: GarmentMeshData, body: BodyMesh) -> dict[str, float]:
     """Penetration and strain of a garment on a body (``dmap.physics.drape_quality`` against the
     pattern of ``rest_mesh``), plus ``strain_p99`` and ``compress_max`` of the edges."""
     from dmap.physics import drape_quality
@@ -1006,7 +1007,7 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
         t0, cpu0 = time.perf_counter(), time.process_time()
         timing: dict[str, float] = {}
         body = skinner.model.forward(target.shape, target.pose)
-        collider = _Body(body.vertices, body.faces)
+        collider = BodyMesh(body.vertices, body.faces)
         stats: dict[str, float] = {}
         if settings.method == RetargetMethod.simulate and simulator is not None and target.frame is not None:
             skinned, _ = skin_step(skinner, vertices, body_shape, body_pose, target)
@@ -1021,7 +1022,7 @@ def _retarget(source: Any, pose: Any, shape: Any, motion: Any, frames: Sequence[
             if settings.method == RetargetMethod.relax:
                 assert energy is not None
                 previous_body = skinner.model.forward(body_shape, body_pose)
-                load = _balance_load(energy, vertices, _Body(previous_body.vertices, previous_body.faces), rotations) \
+                load = _balance_load(energy, vertices, BodyMesh(previous_body.vertices, previous_body.faces), rotations) \
                     if settings.relax.balance else None
                 result, diagnostics = relax_garment(skinned, src.rest, collider, settings.relax, load)
                 stats.update(diagnostics)
@@ -1057,7 +1058,7 @@ def _start_simulation(skinned: np.ndarray, rest: GarmentMeshData, skinner: _Skin
 
     model = skinner.model if settings.collider == "same" else BodyModel(settings.collider)
     body = model.forward(target.shape, target.pose)
-    collider = _Body(body.vertices, body.faces)
+    collider = BodyMesh(body.vertices, body.faces)
     start = push_out(np.asarray(skinned, np.float64), collider, 0.0, WrapSettings().clearance_push)
     simulator = ClothSimulator(start, rest, collider, settings)
     for _ in range(settings.frames):
@@ -1144,7 +1145,7 @@ def write_retarget(result: RetargetResult, out_dir: str | os.PathLike, config_ya
         files: dict[str, Any] = {"glb": "garment.glb"}
         if result.motion is None:
             frame = result.frames[0]
-            write_glb(tmp / "garment.glb", frame.garment, _Body(frame.body_vertices, frame.body_faces))
+            write_glb(tmp / "garment.glb", frame.garment, BodyMesh(frame.body_vertices, frame.body_faces))
             record = {"format_version": RUN_FORMAT_VERSION, "model": "anny",
                       "params": {"resolution": result.source.resolution, "shape": frame.target.shape.to_array().tolist(),
                                  "pose": frame.target.pose.tolist()}}
