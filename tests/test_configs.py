@@ -21,6 +21,10 @@ def _build(cfg):
     return Pipeline.from_config(cfg, REGISTRY)
 
 
+NEEDS_USER_INPUT: dict[tuple[str, str], str] = {("segmenter", "grabcut"): "segmenter.box"}
+"""(stage, name) of the options that need something only the user has (a box around the garment in
+their photo): built without it, each must fail with a one-line ConfigError naming the setting."""
+
 WITHOUT_SHIPPED_WEIGHTS: set[tuple[str, str]] = set()
 """(stage, name) of the options whose default weights are not shipped: each must fail to build with a
 one-line error about its weights (a ModelFileError, or the asset that no plugin provides); every
@@ -40,6 +44,11 @@ def test_every_option_composes_and_builds(stage, name):
     assert cfg[stage].name == name
     if required:
         return  # it cannot be built without a real value; composing it is what is checked here
+    if (stage, name) in NEEDS_USER_INPUT:
+        with pytest.raises(ConfigError) as info:
+            _build(cfg)
+        assert "\n" not in str(info.value) and NEEDS_USER_INPUT[stage, name] in str(info.value)
+        return
     if (stage, name) in WITHOUT_SHIPPED_WEIGHTS:
         with pytest.raises((ModelFileError, ConfigError)) as info:
             _build(cfg)

@@ -36,7 +36,7 @@ def test_main_job_reconstructs_the_shipped_example(tmp_path, cli_env):
                          env=cli_env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["body.ply", "config.yaml", "garment.glb", "garment.obj", "garment_rest.obj", "maps.npz",
+    assert names == ["body.json", "body.ply", "config.yaml", "garment.glb", "garment.obj", "garment_rest.obj", "maps.npz",
                      "pattern.json", "pattern.svg", "summary.json", "summary.png"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["category"] == "skirt"
