@@ -8,8 +8,8 @@
 defaults:
   - texture_schema
   - _self_
-  - override hydra/job_logging: disabled
-  - override hydra/hydra_logging: disabled
+  - override hydra/job_logging: none
+  - override hydra/hydra_logging: none
 
 # Hydra writes nothing: the outputs are the only files.
 hydra:

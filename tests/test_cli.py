@@ -41,7 +41,7 @@ def test_plugins_unknown_stage_one_line(cli_env):
 
 
 @pytest.mark.parametrize("override,needle,code", [
-    ("segmenter=nope", "unknown segmenter 'nope'; registered names: oracle", 2),
+    ("segmenter=nope", "unknown segmenter 'nope'; registered names: grabcut, onnx, oracle", 2),
     ("garment_prior.sampler.num_steps=abc", "wrong type for garment_prior.sampler.num_steps", 2),
     ("garment_prior.guidance.mode=fast", "unknown garment_prior.guidance.mode: Invalid value 'fast', "
                                          "expected one of [exact, jacobian_free]", 2),
@@ -72,7 +72,8 @@ def test_unreadable_image_one_line_no_output(tmp_path, cli_env):
     out = run([script("dmap-reconstruct"), f"input={bad}", f"output_dir={out_dir}",
                f"hydra.run.dir={tmp_path / 'run'}"], cli_env, cwd=tmp_path)
     assert out.returncode == 1, out.stderr
-    assert out.stderr.strip().splitlines() == [f"dmap: error: cannot read {bad} as an image; give a PNG or JPEG file"]
+    assert out.stderr.strip().splitlines() == [
+        f"dmap: error: cannot read {bad} as an image (not a PNG, JPEG, BMP, TIFF or WebP file, or damaged); give a photo"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in"]
 
 
