@@ -91,7 +91,37 @@ class SyntheticSource:
         return [SampleRef(c, i, p, lambda p=p: load_sample(p, settings)) for c, i, p in ds.items]
 
 
-_SOURCES: list[SampleSource] = [SyntheticSource()]
+class CaseSource:
+    """Test cases with no sewing pattern (``dmap.cases``, ``docs/cases.md``): every ``case.json``
+    below the folder. All of them are test cases, so only ``split=all`` or ``test`` lists them; a
+    case whose ``case.json`` cannot be read is listed (category ``unknown``) so that it is counted
+    as unreadable while the run goes on."""
+
+    name = "cases"
+
+    def accepts(self, root: Path) -> bool:
+        from dmap.cases import is_case_dataset
+
+        return is_case_dataset(root)
+
+    def refs(self, root: Path, split: str | None, categories: Sequence[str] | None) -> list[SampleRef]:
+        from dmap.cases import CASE_FILE, CaseDataset, load_case
+
+        if split not in (None, "test"):
+            raise InputError(f"{root} is a folder of test cases (docs/cases.md): it has no {split!r} split; "
+                             "use split=all")
+        ds = CaseDataset(root, categories)
+        refs = [SampleRef(c, i, f, lambda f=f, i=i: load_case(f, i)) for c, i, f in ds.items]
+        for k, (folder, message) in enumerate(ds.unreadable):
+            refs.append(SampleRef("unknown", k, folder / CASE_FILE, lambda message=message: _refuse(message)))
+        return refs
+
+
+def _refuse(message: str) -> Any:
+    raise InputError(message)
+
+
+_SOURCES: list[SampleSource] = [SyntheticSource(), CaseSource()]
 
 
 def register_source(source: SampleSource) -> None:
