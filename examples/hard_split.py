@@ -9,7 +9,7 @@ For each split (a dataset folder and its split, ``all`` for every sample) it pri
 the samples per category; the view rotation's magnitude (median, max, degrees); the share of the
 body phenotypes muscle, weight, height and proportions that lie at or beyond the limits
 ``dmap.synth.body.sample_shape`` clips them to (within 0.01); the pose strength (the mean rotation
-angle of the posed bones other than the root, degrees; median); the garment parameters' distance
+angle of the posed bones other than the root, and the largest, degrees; medians); the garment parameters' distance
 from the middle of their ranges (``dmap.synth.generate.garment_extremeness``, median); the motion
 kinds; and the drape checks: the generator's inside fraction (max) and an independent penetration
 test of the stored garment against the rebuilt body (``dmap.physics.drape_quality``, max), the
@@ -49,7 +49,7 @@ def describe(samples: Sequence) -> dict:
     from dmap.physics import drape_quality
     from dmap.synth.generate import garment_extremeness
 
-    yaw, edge, pose, extreme, inside, pen, stretch, redrawn = [], [], [], [], [], [], [], 0
+    yaw, edge, pose, largest, extreme, inside, pen, stretch, redrawn = [], [], [], [], [], [], [], [], 0
     kinds, per_category = Counter(), Counter()
     for s in samples:
         per_category[s.category] += 1
@@ -57,7 +57,9 @@ def describe(samples: Sequence) -> dict:
         shape = dict(zip(SHAPE_NAMES, s.body_params["shape"]))
         edge += [shape[k] <= lo + 0.01 or shape[k] >= hi - 0.01 for k, (lo, hi) in TRAINING_LIMITS.items()]
         angles = np.linalg.norm(np.asarray(s.body_params["pose"], np.float64), axis=1)
-        pose.append(math.degrees(float(angles[[i for i, b in enumerate(POSE_BONES) if b != "root"]].mean())))
+        bones = angles[[i for i, b in enumerate(POSE_BONES) if b != "root"]]
+        pose.append(math.degrees(float(bones.mean())))
+        largest.append(math.degrees(float(bones.max())))
         extreme.append(garment_extremeness(s.pattern.params))
         kinds[s.info.get("motion", "?")] += 1
         drape = s.info.get("drape", {})
@@ -70,6 +72,7 @@ def describe(samples: Sequence) -> dict:
     return {"n": n, "per_category": dict(per_category),
             "yaw_deg_median": float(np.median(yaw)), "yaw_deg_max": float(np.max(yaw)),
             "phenotypes_at_limits": float(np.mean(edge)), "pose_deg_median": float(np.median(pose)),
+            "largest_bone_deg_median": float(np.median(largest)),
             "garment_extremeness_median": float(np.median(extreme)),
             "motions": {k: v / n for k, v in sorted(kinds.items())},
             "inside_fraction_max": float(np.nanmax(inside)), "penetration_max": float(np.max(pen)),
@@ -88,13 +91,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
             raise SystemExit(f"hard_split.py: --split {item!r}: give FOLDER:SPLIT")
         ds = SyntheticDataset(folder, split=None if split == "all" else split)
         rows[f"{Path(folder).name}:{split}"] = describe(list(ds))
-    print("| split | n | \\|yaw\\| median / max (deg) | phenotypes at the limits | pose (deg) | garment extremeness "
+    print("| split | n | \\|yaw\\| median / max (deg) | phenotypes at the limits | pose: mean / largest bone (deg) | garment extremeness "
           "| motions | inside max (generator / check) | stretch max (median) | redrawn |")
     print("|---" * 10 + "|")
     for name, r in rows.items():
         motions = ", ".join(f"{k} {100 * v:.0f}%" for k, v in r["motions"].items())
         print(f"| {name} | {r['n']} | {r['yaw_deg_median']:.1f} / {r['yaw_deg_max']:.1f} | "
-              f"{100 * r['phenotypes_at_limits']:.0f}% | {r['pose_deg_median']:.1f} | "
+              f"{100 * r['phenotypes_at_limits']:.0f}% | {r['pose_deg_median']:.1f} / {r['largest_bone_deg_median']:.1f} | "
               f"{r['garment_extremeness_median']:.3f} | {motions} | "
               f"{100 * r['inside_fraction_max']:.2f}% / {100 * r['penetration_max']:.2f}% | "
               f"{r['stretch_max_median']:.2f} | {r['redrawn']} |")

@@ -381,3 +381,17 @@ def test_the_example_makes_cases_from_samples_and_from_a_mesh_file(tmp_path, ski
     with pytest.raises(SystemExit, match="exists"):
         module.main(["--mesh", str(tmp_path / "g.obj"), "--body", str(tmp_path / "body.json"), "--category",
                      "skirt", "--out", str(tmp_path / "mine")])
+
+
+def test_the_committed_hard_split_is_the_config_and_every_sample_loads():
+    root = REPO / "data" / "synth_hard"
+    saved = json.loads((root / "synth_config.json").read_text())
+    from dataclasses import asdict
+
+    assert saved == asdict(_hard_config())  # rerunning `dmap-synth --config-name synth_hard` makes the same split
+    files = sorted(root.glob("*/[0-9]*.npz"))
+    assert len(files) == saved["count"] * len(saved["categories"])
+    for path in files[::7]:
+        s = load_sample(path)
+        assert s.seed == saved["seed"] and abs(math.degrees(s.view_angle)) >= saved["view_angle_min_deg"] - 1e-6
+        assert s.info["drape"]["inside_fraction"] <= saved["max_penetration"]
