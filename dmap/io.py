@@ -19,8 +19,9 @@ import json
 import os
 import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
@@ -169,9 +170,7 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
     from dmap.output import write_outputs
 
     out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         _write_meshes_and_maps(result, tmp)
         write_outputs(result, tmp)
         (tmp / "summary.json").write_text(json.dumps(_summary(result, metrics), indent=2) + "\n")
@@ -180,16 +179,38 @@ def write_reconstruction(result: Reconstruction, out_dir: str | os.PathLike, con
             _write_photo_overlay(result, photo, tmp / "overlay.png")
         if config_yaml is not None:
             (tmp / "config.yaml").write_text(config_yaml)
-        if out.exists():
+    return out
+
+
+@contextmanager
+def atomic_folder(out_dir: str | os.PathLike, replace: bool = False) -> Iterator[Path]:
+    """Write a folder of outputs all or nothing.
+
+    Yields a hidden sibling folder (``.<name>.partial-*``) to write into. When the block ends without
+    an error its files move into ``out_dir``: beside the files already there (``replace=False``;
+    same names are replaced) or instead of the whole folder (``replace=True``); a file in the way of
+    the folder is removed. On an error nothing in ``out_dir`` changes. The hidden folder is removed
+    either way, and the result has the user's usual permissions (not ``mkdtemp``'s private ones).
+    """
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        yield tmp
+        umask = os.umask(0o022)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)
+        if out.is_dir() and not replace:
             for item in tmp.iterdir():
                 os.replace(item, out / item.name)
-            tmp.rmdir()
         else:
+            if out.is_dir():
+                shutil.rmtree(out)
+            elif out.exists():
+                out.unlink()
             os.replace(tmp, out)
-    except BaseException:
+    finally:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
 
 
 def _write_meshes_and_maps(result: Reconstruction, folder: Path) -> None:

@@ -39,8 +39,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
-import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -1131,13 +1129,11 @@ def write_retarget(result: RetargetResult, out_dir: str | os.PathLike, config_ya
     """
     import trimesh
 
-    from dmap.io import RUN_FORMAT_VERSION, write_obj_with_pattern
+    from dmap.io import RUN_FORMAT_VERSION, atomic_folder, write_obj_with_pattern
     from dmap.output.scene import write_glb
 
     out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         for frame in result.frames:
             write_obj_with_pattern(tmp / _frame_name("garment", frame, ".obj"), frame.garment)
             trimesh.Trimesh(frame.body_vertices, frame.body_faces, process=False).export(
@@ -1160,15 +1156,6 @@ def write_retarget(result: RetargetResult, out_dir: str | os.PathLike, config_ya
         (tmp / "retarget.json").write_text(json.dumps(_summary(result, files), indent=2) + "\n")
         if config_yaml is not None:
             (tmp / "config.yaml").write_text(config_yaml)
-        if out.exists():
-            for item in tmp.iterdir():
-                os.replace(item, out / item.name)
-            tmp.rmdir()
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

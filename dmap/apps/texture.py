@@ -37,7 +37,6 @@ import dataclasses
 import json
 import math
 import os
-import shutil
 import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -671,25 +670,12 @@ def _umask() -> int:
 def _atomic_folder(out: Path, overwrite: bool) -> Iterator[Path]:
     """A hidden sibling folder to write into; its files are moved into ``out`` when the block ends
     without an error, and it is removed either way."""
+    from dmap.io import atomic_folder
+
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise ConfigError(f"output folder {out} is not empty; choose another out_dir or pass overwrite=true")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         yield tmp
-        mask = _umask()
-        tmp.chmod(0o777 & ~mask)  # mkdtemp and mkstemp make private files; these are the user's outputs
-        for item in tmp.iterdir():
-            item.chmod(0o666 & ~mask)
-        if out.is_dir():
-            for item in tmp.iterdir():
-                os.replace(item, out / item.name)
-        else:
-            if out.exists():
-                out.unlink()
-            os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
