@@ -25,8 +25,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -35,6 +33,7 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 
 from dmap.errors import InputError
+from dmap.synth.dataset import ViewRotated
 from dmap.types import CATEGORIES
 
 FORMAT_NAME = "dmap-case"
@@ -114,7 +113,7 @@ class CaseRenders(dict):
 
 
 @dataclass
-class GarmentCase:
+class GarmentCase(ViewRotated):
     """One case: a garment mesh on an anny body, seen by a camera, with no sewing pattern.
 
     Attributes:
@@ -158,38 +157,11 @@ class GarmentCase:
         return CaseGarment(self.name, self.mesh_faces, len(self.posed_vertices))
 
     @cached_property
-    def _rotation(self) -> np.ndarray:
-        from dmap.geometry.frames import rotation_y
-
-        return rotation_y(self.view_angle)
-
-    def _rotate(self, v: np.ndarray) -> np.ndarray:
-        return (np.asarray(v, np.float64) @ self._rotation.T).astype(np.float32)
-
-    @cached_property
     def body(self) -> Any:
         """The posed body (before the view rotation): ``dmap.body.Body``."""
         from dmap.body import BodyModel
 
         return BodyModel.from_params(self.body_params)
-
-    @property
-    def body_vertices(self) -> np.ndarray:
-        """``(Vb, 3)`` body vertices after the view rotation."""
-        return self._rotate(self.body.vertices)
-
-    @property
-    def body_faces(self) -> np.ndarray:
-        return np.asarray(self.body.faces, np.int64)
-
-    @property
-    def body_part_ids(self) -> np.ndarray:
-        return np.asarray(self.body.part_ids, np.int64)
-
-    @cached_property
-    def garment_vertices(self) -> np.ndarray:
-        """``(V, 3)`` garment after the view rotation: the ground truth G."""
-        return self._rotate(self.posed_vertices)
 
     @cached_property
     def camera(self) -> Any:
@@ -646,9 +618,9 @@ def make_case(mesh: Any, body_params: Any, category: str, out_dir: str | os.Path
         del manifest["index"]
     if not case.name or case.name == out.name:
         del manifest["name"]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    from dmap.io import atomic_folder
+
+    with atomic_folder(out, replace=True) as tmp:
         tm.export(tmp / "garment.ply", encoding="binary")
         (tmp / "body.json").write_text(json.dumps(params) + "\n")
         if store_renders:
@@ -658,13 +630,6 @@ def make_case(mesh: Any, body_params: Any, category: str, out_dir: str | os.Path
                                 body_parts=o.body_parts, body_depth=o.body_depth, rgb=o.shaded_rgb)
             manifest["renders"] = "renders.npz"
         (tmp / CASE_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
-        os.chmod(tmp, 0o755)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

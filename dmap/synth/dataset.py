@@ -71,8 +71,39 @@ class RenderSettings:
     uv_resolution: int = 64
 
 
+class ViewRotated:
+    """What a ground-truth garment on a body seen at ``view_angle`` derives from its ``body`` and
+    ``posed_vertices`` (both before the view rotation): the world-frame meshes. Shared by
+    :class:`SyntheticSample` and ``dmap.cases.GarmentCase``."""
+
+    @cached_property
+    def _rotation(self) -> np.ndarray:
+        return rotation_y(self.view_angle)
+
+    def _rotate(self, v: np.ndarray) -> np.ndarray:
+        return (np.asarray(v, np.float64) @ self._rotation.T).astype(np.float32)
+
+    @property
+    def body_vertices(self) -> np.ndarray:
+        """``(Vb, 3)`` body vertices after the view rotation."""
+        return self._rotate(self.body.vertices)
+
+    @property
+    def body_faces(self) -> np.ndarray:
+        return np.asarray(self.body.faces, np.int64)
+
+    @property
+    def body_part_ids(self) -> np.ndarray:
+        return np.asarray(self.body.part_ids, np.int64)
+
+    @property
+    def garment_vertices(self) -> np.ndarray:
+        """``(V, 3)`` posed garment after the view rotation: the ground truth G."""
+        return self._rotate(self.posed_vertices)
+
+
 @dataclass
-class SyntheticSample:
+class SyntheticSample(ViewRotated):
     """One synthetic sample, as stored plus everything derived from it on demand.
 
     Attributes:
@@ -133,13 +164,6 @@ class SyntheticSample:
         return mesh
 
     @cached_property
-    def _rotation(self) -> np.ndarray:
-        return rotation_y(self.view_angle)
-
-    def _rotate(self, v: np.ndarray) -> np.ndarray:
-        return (np.asarray(v, np.float64) @ self._rotation.T).astype(np.float32)
-
-    @cached_property
     def body(self) -> Any:
         """The posed body (world frame, before the view rotation): ``dmap.body.Body``-like."""
         if self.embedded_body is not None:
@@ -147,24 +171,6 @@ class SyntheticSample:
         from dmap.body import BodyModel
 
         return BodyModel(self.body_params["resolution"]).from_params(self.body_params)
-
-    @property
-    def body_vertices(self) -> np.ndarray:
-        """``(Vb, 3)`` body vertices after the view rotation."""
-        return self._rotate(self.body.vertices)
-
-    @property
-    def body_faces(self) -> np.ndarray:
-        return np.asarray(self.body.faces, np.int64)
-
-    @property
-    def body_part_ids(self) -> np.ndarray:
-        return np.asarray(self.body.part_ids, np.int64)
-
-    @property
-    def garment_vertices(self) -> np.ndarray:
-        """``(V, 3)`` posed garment after the view rotation: the ground truth G."""
-        return self._rotate(self.posed_vertices)
 
     def garment_mesh(self, vertices: np.ndarray) -> Any:
         """The garment's topology with ``vertices`` (e.g. ``rest_vertices``, ``garment_vertices``).
