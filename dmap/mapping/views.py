@@ -249,6 +249,37 @@ def _jitter_mask(rng: np.random.Generator, m: np.ndarray, p: float) -> np.ndarra
     return op(m.astype(np.uint8), k).astype(bool)
 
 
+def cached_drapes(cache: Path, categories: Sequence[str] | None, split: str | None, max_drapes: int | None,
+                  kind: str = "view cache", build: str = "dmap-train", empty: str = "",
+                  index_file: str = INDEX_FILE) -> tuple[dict, list[dict]]:
+    """A view cache's index, and the index entries (``category``, ``index``, ...) of its drapes in
+    ``categories`` (all by default) and ``split`` (all when ``None``), the first ``max_drapes`` of them.
+
+    Args:
+        kind, build, empty: the messages' name of the cache, the command that builds it, and the
+            word before "drape" when nothing is left.
+        index_file: the cache's index file name.
+
+    Raises:
+        InputError: ``cache`` has no index, or no drape is left.
+    """
+    index_path = cache / index_file
+    if not index_path.is_file():
+        raise InputError(f"{cache} is not a {kind} (no {index_file}); build it with {build}")
+    index = json.loads(index_path.read_text())
+    cats = set(categories or CATEGORIES)
+    drapes = [d for d in index["drapes"] if d["category"] in cats]
+    if split is not None:
+        from dmap.synth.dataset import split_of
+
+        drapes = [d for d in drapes if split_of(d["category"], d["index"]) == split]
+    if max_drapes is not None:
+        drapes = drapes[:max_drapes]
+    if not drapes:
+        raise InputError(f"{kind} {cache} holds no {empty}drape of {sorted(cats)}")
+    return index, drapes
+
+
 class ViewDataset:
     """Training items of one image model from a view cache.
 
@@ -269,20 +300,7 @@ class ViewDataset:
         if model not in ("back_normals", "mapping"):
             raise InputError(f"ViewDataset model {model!r}: use back_normals or mapping")
         cache = Path(cache)
-        index_path = cache / INDEX_FILE
-        if not index_path.is_file():
-            raise InputError(f"{cache} is not a view cache (no {INDEX_FILE}); build it with dmap-train")
-        index = json.loads(index_path.read_text())
-        cats = set(categories or CATEGORIES)
-        drapes = [d for d in index["drapes"] if d["category"] in cats]
-        if split is not None:
-            from dmap.synth.dataset import split_of
-
-            drapes = [d for d in drapes if split_of(d["category"], d["index"]) == split]
-        if max_drapes is not None:
-            drapes = drapes[:max_drapes]
-        if not drapes:
-            raise InputError(f"view cache {cache} holds no drape of {sorted(cats)}")
+        _, drapes = cached_drapes(cache, categories, split, max_drapes)
         parts: dict[str, list] = {}
         cat_ids: list[int] = []
         names: list[str] = []

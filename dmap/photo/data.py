@@ -33,7 +33,6 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from dmap.errors import InputError
 from dmap.mapping.views import ViewCacheSettings, _write_npz, view_yaws
 from dmap.types import CATEGORIES
 
@@ -347,21 +346,12 @@ class PhotoDataset:
     def __init__(self, cache: str | os.PathLike, split: str | None = None, categories: Sequence[str] | None = None,
                  augmentation: AppearanceAugmentation | None = None, seed: int = 0,
                  first_view_only: bool = False, max_drapes: int | None = None) -> None:
-        cache = Path(cache)
-        index_path = cache / INDEX_FILE
-        if not index_path.is_file():
-            raise InputError(f"{cache} is not a photo view cache (no {INDEX_FILE}); build it with dmap-train task=photo")
-        index = json.loads(index_path.read_text())
-        cats = set(categories or CATEGORIES)
-        drapes = [d for d in index["drapes"] if d["category"] in cats]
-        if split is not None:
-            from dmap.synth.dataset import split_of
+        from dmap.mapping.views import cached_drapes
 
-            drapes = [d for d in drapes if split_of(d["category"], d["index"]) == split]
-        if max_drapes is not None:
-            drapes = drapes[:max_drapes]
-        if not drapes:
-            raise InputError(f"photo view cache {cache} holds no {split or ''} drape of {sorted(cats)}")
+        cache = Path(cache)
+        index, drapes = cached_drapes(cache, categories, split, max_drapes, kind="photo view cache",
+                                      build="dmap-train task=photo", empty=f"{split} " if split else "",
+                                      index_file=INDEX_FILE)
         parts: dict[str, list] = {}
         cat_ids: list[int] = []
         self.names: list[str] = []
