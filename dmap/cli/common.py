@@ -104,22 +104,25 @@ def _run_once(config_name: str, overrides: Sequence[str], task: Callable[[Any], 
     app = Hydra.create_main_hydra2(task_name=config_name,
                                    config_search_path=create_config_search_path(f"pkg://{CONFIG_MODULE}"))
     try:
-        cfg = app.compose_config(config_name, list(overrides), run_mode=RunMode.RUN)
-    except Exception as exc:  # hydra/omegaconf errors are multi-line; keep the first useful line
-        raise ConfigError(one_line_config_error(exc)) from None
-    if check is not None:
-        check(cfg)
-    configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
-    if cfg.hydra.mode is None:
-        cfg.hydra.mode = RunMode.RUN
-    before = RunDirSnapshot.take(cfg)
-    callbacks = Callbacks(cfg)
-    callbacks.on_run_start(config=cfg, config_name=config_name)
-    ret = run_job(hydra_context=HydraContext(config_loader=app.config_loader, callbacks=callbacks),
-                  task_function=lambda job_cfg: task(job_cfg, before), config=cfg,
-                  job_dir_key="hydra.run.dir", job_subdir_key=None)
-    callbacks.on_run_end(config=cfg, config_name=config_name, job_return=ret)
-    return ret.return_value  # raises the job's exception
+        try:
+            cfg = app.compose_config(config_name, list(overrides), run_mode=RunMode.RUN)
+        except Exception as exc:  # hydra/omegaconf errors are multi-line; keep the first useful line
+            raise ConfigError(one_line_config_error(exc)) from None
+        if check is not None:
+            check(cfg)
+        configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
+        if cfg.hydra.mode is None:
+            cfg.hydra.mode = RunMode.RUN
+        before = RunDirSnapshot.take(cfg)
+        callbacks = Callbacks(cfg)
+        callbacks.on_run_start(config=cfg, config_name=config_name)
+        ret = run_job(hydra_context=HydraContext(config_loader=app.config_loader, callbacks=callbacks),
+                      task_function=lambda job_cfg: task(job_cfg, before), config=cfg,
+                      job_dir_key="hydra.run.dir", job_subdir_key=None)
+        callbacks.on_run_end(config=cfg, config_name=config_name, job_return=ret)
+        return ret.return_value  # raises the job's exception
+    finally:
+        GlobalHydra.instance().clear()  # a run in-process (a notebook, a test) leaves Hydra as it found it
 
 
 @dataclass(frozen=True)
