@@ -296,6 +296,11 @@ def _bone_part(label: str) -> str:
     return "head"  # unknown facial bones
 
 
+@functools.lru_cache(maxsize=None)
+def _faces(resolution: str) -> np.ndarray:
+    return get_anny(resolution).get_triangular_faces().cpu().numpy().astype(np.int64)
+
+
 class BodyModel:
     """anny wrapped in the world frame, with cached rest bodies, part labels and keypoints.
 
@@ -321,7 +326,7 @@ class BodyModel:
     @functools.cached_property
     def faces(self) -> np.ndarray:
         """``(F, 3)`` int64 triangles (anny's order is counter-clockwise seen from outside)."""
-        return self.anny.get_triangular_faces().cpu().numpy().astype(np.int64)
+        return _faces(self.resolution).copy()  # anny triangulates its quads anew on every call
 
     @functools.cached_property
     def bone_labels(self) -> tuple[str, ...]:

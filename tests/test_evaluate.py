@@ -88,6 +88,37 @@ def test_fine_iou_resolves_a_shift_the_coarse_renders_blur():
     assert "iou_fine" not in score(truth.garment_mesh(truth.garment_vertices), truth)  # dmap-reconstruct's keys
 
 
+def test_a_garment_made_in_the_camera_of_an_estimated_body_is_scored_in_the_samples_frame():
+    from types import SimpleNamespace
+
+    from dmap.evaluation.scoring import image_aligned, score
+    from dmap.geometry.camera import OrthographicCamera
+    from dmap.synth.dataset import load_sample
+
+    truth = load_sample(FIXTURE / "shirt" / "000000.npz")
+    cam = truth.camera
+    # the same picture in a world 1.3 times larger, shifted sideways and 40 cm deeper: what a body
+    # fit that guessed the size and placed the body anywhere along the view axis reconstructs
+    k, shift = 1.3, np.array([0.2, -0.1, -0.4])
+    other = OrthographicCamera(height=cam.height, width=cam.width, extent=cam.extent * k,
+                               center=(cam.center[0] * k + shift[0], cam.center[1] * k + shift[1]),
+                               z_front=cam.z_front, z_back=cam.z_back)
+
+    def elsewhere(points):
+        return (points * k + shift).astype(np.float32)
+
+    body = SimpleNamespace(camera=other, vertices=elsewhere(truth.body_vertices))
+    garment = truth.garment_mesh(elsewhere(truth.garment_vertices))
+    moved, aligned = image_aligned(garment.vertices, body, truth)
+    assert aligned and np.abs(moved - truth.garment_vertices).max() < 1e-4
+    m = score(garment, truth, body=body)
+    assert m["image_aligned"] == 1.0 and m["chamfer_cm"] < 1e-3 and m["iou"] == 1.0
+    assert score(garment, truth)["chamfer_cm"] > 5  # unaligned it lies elsewhere
+    # the sample's own camera: nothing moves, whatever the body
+    same = SimpleNamespace(camera=cam, vertices=elsewhere(truth.body_vertices))
+    assert image_aligned(truth.garment_vertices, same, truth)[1] is False
+
+
 def test_descriptors_of_a_sample():
     from dmap.evaluation.scoring import describe
     from dmap.synth.dataset import load_sample

@@ -45,7 +45,7 @@ def run(cfg: Any) -> Path:
     ctx = load_context(str(cfg.input), registry, seed=int(cfg.seed))
     pipeline = Pipeline.from_config(cfg, registry)
     result = pipeline.run(ctx, log=lambda line: print(line, file=sys.stderr))
-    metrics = None if ctx.ground_truth is None else score(result.garment.mesh, ctx.ground_truth)
+    metrics = None if ctx.ground_truth is None else score(result.garment.mesh, ctx.ground_truth, body=result.body)
     write_reconstruction(result, out_dir, config_yaml=OmegaConf.to_yaml(cfg, resolve=False), metrics=metrics,
                          photo=ctx.input)
     print(f"wrote {out_dir}")

@@ -71,7 +71,7 @@ def evaluate_sample(pipeline: Any, ref: Any, run_key: str, seed: int = 0, digest
     try:
         result = pipeline.run(sample.to_context(seed))
         t1 = time.perf_counter()
-        metrics = score(result.garment.mesh, sample, FINE_PIXEL_M)
+        metrics = score(result.garment.mesh, sample, FINE_PIXEL_M, body=result.body)
         descriptors = describe(sample)
     except (ConfigError, ModelFileError):
         raise

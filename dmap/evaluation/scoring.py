@@ -26,8 +26,12 @@ DESCRIPTORS = ("looseness_cm", "view_deg", "pose_deg", "motion")
 """The keys of :func:`describe`."""
 
 
-def score(garment: Any, truth: Any, fine_pixel_m: float | None = None) -> dict[str, float]:
+def score(garment: Any, truth: Any, fine_pixel_m: float | None = None, body: Any = None) -> dict[str, float]:
     """Metrics of a reconstructed garment against a sample's ground truth.
+
+    A garment reconstructed in a camera of its own (a body estimated from the image, as the photo
+    front end does) is first brought into the sample's frame by :func:`image_aligned`; with the
+    sample's own camera (the oracle body, refined or not) it is scored as it is.
 
     Args:
         garment: the garment mesh (``dmap.types.GarmentMeshData``, world frame, metres; usually
@@ -38,6 +42,8 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None) -> dict[s
         fine_pixel_m: the largest pixel footprint of the renders of ``iou_fine`` (metres; ``dmap-evaluate``
             gives :data:`FINE_PIXEL_M`); ``None``: no ``iou_fine`` (``dmap-reconstruct``'s
             ``summary.json`` and the scripts).
+        body: the reconstruction's body (``Reconstruction.body``, a ``dmap.types.BodyEstimate``):
+            its camera and vertices align a garment made in another camera; ``None``: no alignment.
 
     Returns:
         ``chamfer_cm`` (point-to-surface CD, cm), ``chamfer_points_cm`` (point-to-point CD with its
@@ -46,11 +52,14 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None) -> dict[s
         mirrored back silhouette equals the front one, else the mean of both), ``iou_fine`` (the
         same IoU with both garments rendered by a camera whose pixels are at most
         ``fine_pixel_m`` wide, :func:`fine_camera`; only when ``fine_pixel_m`` is given) and
-        ``normal_consistency``.
+        ``normal_consistency``; ``image_aligned`` (1.0 or 0.0) when ``body`` is given.
     """
     from dmap.metrics import compare_meshes, mask_iou
 
     v = np.asarray(garment.vertices, np.float32)
+    aligned = None
+    if body is not None:
+        v, aligned = image_aligned(v, body, truth)
     f = np.asarray(garment.mesh_faces, np.int64)
     gt_v = np.asarray(truth.garment_vertices, np.float32)
     gt_f = np.asarray(truth.garment.mesh_faces, np.int64)
@@ -65,8 +74,54 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None) -> dict[s
         pred_fine, gt_fine = silhouettes(fine, v, f), silhouettes(fine, gt_v, gt_f)
         out["iou_fine"] = float(np.mean([mask_iou(pred_fine[i], gt_fine[i]) for i in views]))
     surface = compare_meshes((v, f), (gt_v, gt_f))  # one sampling for all
-    return {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"], "iou": iou,
-            **out, "normal_consistency": surface["normal_consistency"]}
+    out = {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"], "iou": iou,
+           **out, "normal_consistency": surface["normal_consistency"]}
+    if aligned is not None:
+        out["image_aligned"] = float(aligned)
+    return out
+
+
+def image_aligned(vertices: np.ndarray, body: Any, truth: Any) -> tuple[np.ndarray, bool]:
+    """A garment reconstructed in the camera of an estimated body, moved into the sample's frame.
+
+    An image fixes a garment only up to its camera: where the image's pixels lie in the world,
+    their size in metres and, for an orthographic image, the depth of the whole scene. A body
+    estimator that fits its own camera (``keypoint_fit``, an ONNX body network) reconstructs the
+    garment in that camera's world, which differs from the sample's by a scale and a shift. Each
+    vertex keeps its pixel: projected by the estimate's camera, unprojected by the sample's; its
+    depth is scaled by the ratio of the two cameras' pixel sizes and shifted so that the centroid
+    of the estimated body lands at the true body's depth (depth relative to the body is what the
+    image shows; the body's absolute depth it does not). The pixels and the body come from the
+    reconstruction; only the true body's depth and the sample's camera come from the ground truth,
+    as a root alignment does in human-mesh-recovery benchmarks.
+
+    Args:
+        vertices: ``(V, 3)`` the reconstructed garment, world frame of ``body.camera``.
+        body: the reconstruction's ``BodyEstimate`` (``camera``, ``vertices``).
+        truth: the sample (``camera``, ``body_vertices``).
+
+    Returns:
+        the vertices in the sample's frame and whether they moved (``False``: the body has the
+        sample's camera, or no camera, and the vertices are returned as they are).
+
+    Raises:
+        ValueError: the cameras differ and one of them is not orthographic (a perspective
+            estimate is not aligned by a pixel scale alone).
+    """
+    own, theirs = getattr(body, "camera", None), truth.camera
+    v = np.asarray(vertices, np.float64)
+    if own is None or own.to_dict() == theirs.to_dict():
+        return np.asarray(vertices, np.float32), False
+    if not (own.parallel_rays and theirs.parallel_rays):
+        raise ValueError("cannot align a reconstruction made in another camera unless both cameras are orthographic")
+    pixels, depth = own.project(v, "front")
+    body_own = np.asarray(body.vertices, np.float64)
+    body_true = np.asarray(truth.body_vertices, np.float64)
+    k = float(theirs.metres_per_pixel(np.zeros(1))[0] / own.metres_per_pixel(np.zeros(1))[0])
+    centre_own = float(np.mean(own.depth_of(body_own, "front")))
+    centre_true = float(np.mean(theirs.depth_of(body_true, "front")))
+    moved = theirs.unproject(pixels, (depth - centre_own) * k + centre_true, "front")
+    return np.asarray(moved, np.float32), True
 
 
 def silhouettes(camera: Any, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
