@@ -98,7 +98,8 @@ def test_a_garment_made_in_the_camera_of_an_estimated_body_is_scored_in_the_samp
     truth = load_sample(FIXTURE / "shirt" / "000000.npz")
     cam = truth.camera
     # the same picture in a world 1.3 times larger, shifted sideways and 40 cm deeper: what a body
-    # fit that guessed the size and placed the body anywhere along the view axis reconstructs
+    # fit that guessed the size and placed the body anywhere along the view axis reconstructs; the
+    # depth of the whole garment, which an orthographic image does not show, comes from the truth
     k, shift = 1.3, np.array([0.2, -0.1, -0.4])
     other = OrthographicCamera(height=cam.height, width=cam.width, extent=cam.extent * k,
                                center=(cam.center[0] * k + shift[0], cam.center[1] * k + shift[1]),
@@ -107,15 +108,15 @@ def test_a_garment_made_in_the_camera_of_an_estimated_body_is_scored_in_the_samp
     def elsewhere(points):
         return (points * k + shift).astype(np.float32)
 
-    body = SimpleNamespace(camera=other, vertices=elsewhere(truth.body_vertices))
+    body = SimpleNamespace(camera=other)
     garment = truth.garment_mesh(elsewhere(truth.garment_vertices))
-    moved, aligned = image_aligned(garment.vertices, body, truth)
+    moved, aligned = image_aligned(garment.vertices, body, truth, garment.mesh_faces)
     assert aligned and np.abs(moved - truth.garment_vertices).max() < 1e-4
     m = score(garment, truth, body=body)
     assert m["image_aligned"] == 1.0 and m["chamfer_cm"] < 1e-3 and m["iou"] == 1.0
     assert score(garment, truth)["chamfer_cm"] > 5  # unaligned it lies elsewhere
     # the sample's own camera: nothing moves, whatever the body
-    same = SimpleNamespace(camera=cam, vertices=elsewhere(truth.body_vertices))
+    same = SimpleNamespace(camera=cam)
     assert image_aligned(truth.garment_vertices, same, truth)[1] is False
 
 

@@ -43,7 +43,8 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None, body: Any
             gives :data:`FINE_PIXEL_M`); ``None``: no ``iou_fine`` (``dmap-reconstruct``'s
             ``summary.json`` and the scripts).
         body: the reconstruction's body (``Reconstruction.body``, a ``dmap.types.BodyEstimate``):
-            its camera and vertices align a garment made in another camera; ``None``: no alignment.
+            a garment made in another camera than the sample's is aligned first
+            (:func:`image_aligned`); ``None``: no alignment.
 
     Returns:
         ``chamfer_cm`` (point-to-surface CD, cm), ``chamfer_points_cm`` (point-to-point CD with its
@@ -59,7 +60,7 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None, body: Any
     v = np.asarray(garment.vertices, np.float32)
     aligned = None
     if body is not None:
-        v, aligned = image_aligned(v, body, truth)
+        v, aligned = image_aligned(v, body, truth, garment.mesh_faces)
     f = np.asarray(garment.mesh_faces, np.int64)
     gt_v = np.asarray(truth.garment_vertices, np.float32)
     gt_f = np.asarray(truth.garment.mesh_faces, np.int64)
@@ -81,24 +82,25 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None, body: Any
     return out
 
 
-def image_aligned(vertices: np.ndarray, body: Any, truth: Any) -> tuple[np.ndarray, bool]:
+def image_aligned(vertices: np.ndarray, body: Any, truth: Any, faces: Any = None) -> tuple[np.ndarray, bool]:
     """A garment reconstructed in the camera of an estimated body, moved into the sample's frame.
 
-    An image fixes a garment only up to its camera: where the image's pixels lie in the world,
-    their size in metres and, for an orthographic image, the depth of the whole scene. A body
-    estimator that fits its own camera (``keypoint_fit``, an ONNX body network) reconstructs the
-    garment in that camera's world, which differs from the sample's by a scale and a shift. Each
-    vertex keeps its pixel: projected by the estimate's camera, unprojected by the sample's; its
-    depth is scaled by the ratio of the two cameras' pixel sizes and shifted so that the centroid
-    of the estimated body lands at the true body's depth (depth relative to the body is what the
-    image shows; the body's absolute depth it does not). The pixels and the body come from the
-    reconstruction; only the true body's depth and the sample's camera come from the ground truth,
-    as a root alignment does in human-mesh-recovery benchmarks.
+    An orthographic image fixes a garment only up to its camera: where the image's pixels lie in
+    the world, their size in metres, and the depth of the whole scene, which it does not show at
+    all. A body estimator that fits its own camera (``keypoint_fit``, an ONNX body network)
+    reconstructs the garment in that camera's world, which differs from the sample's by a scale
+    and a shift. Each vertex keeps its pixel: projected by the estimate's camera, unprojected by the
+    sample's; its depth is scaled by the ratio of the two cameras' pixel sizes, and the one thing the
+    image cannot tell, the garment's depth as a whole, is taken from the truth: the garment is
+    shifted along the view axis so that its surface's mean depth (area-weighted) is the true
+    garment's. Everything else (its shape, its relief in depth, its place in the image) stays the
+    reconstruction's. The ``image_aligned`` rows of the tables are scored so (docs/evaluation.md).
 
     Args:
         vertices: ``(V, 3)`` the reconstructed garment, world frame of ``body.camera``.
-        body: the reconstruction's ``BodyEstimate`` (``camera``, ``vertices``).
-        truth: the sample (``camera``, ``body_vertices``).
+        body: the reconstruction's ``BodyEstimate`` (its ``camera``).
+        truth: the sample (``camera``, ``garment_vertices``, ``garment.mesh_faces``).
+        faces: ``(F, 3)`` the reconstructed garment's triangles (``None``: the vertices' mean depth).
 
     Returns:
         the vertices in the sample's frame and whether they moved (``False``: the body has the
@@ -115,13 +117,24 @@ def image_aligned(vertices: np.ndarray, body: Any, truth: Any) -> tuple[np.ndarr
     if not (own.parallel_rays and theirs.parallel_rays):
         raise ValueError("cannot align a reconstruction made in another camera unless both cameras are orthographic")
     pixels, depth = own.project(v, "front")
-    body_own = np.asarray(body.vertices, np.float64)
-    body_true = np.asarray(truth.body_vertices, np.float64)
     k = float(theirs.metres_per_pixel(np.zeros(1))[0] / own.metres_per_pixel(np.zeros(1))[0])
-    centre_own = float(np.mean(own.depth_of(body_own, "front")))
-    centre_true = float(np.mean(theirs.depth_of(body_true, "front")))
-    moved = theirs.unproject(pixels, (depth - centre_own) * k + centre_true, "front")
+    moved = theirs.unproject(pixels, depth * k, "front")
+    true_v = np.asarray(truth.garment_vertices, np.float64)
+    shift = (_mean_depth(true_v, theirs.depth_of(true_v, "front"), truth.garment.mesh_faces)
+             - _mean_depth(moved, theirs.depth_of(moved, "front"), faces))
+    moved = theirs.unproject(pixels, depth * k + shift, "front")
     return np.asarray(moved, np.float32), True
+
+
+def _mean_depth(points: np.ndarray, depth: np.ndarray, faces: Any) -> float:
+    """Mean depth of a surface, each triangle weighted by its area (its vertices' mean without faces)."""
+    d = np.asarray(depth, np.float64)
+    if faces is None:
+        return float(d.mean())
+    f = np.asarray(faces, np.int64)
+    p = np.asarray(points, np.float64)[f]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    return float((d[f].mean(1) * area).sum() / max(area.sum(), 1e-12))
 
 
 def silhouettes(camera: Any, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
