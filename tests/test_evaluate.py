@@ -446,6 +446,29 @@ def test_interrupting_dmap_synth_leaves_no_worker(tmp_path, cli_env, sig, group)
     _interrupt_and_check(cmd, cli_env, tmp_path, "multiprocessing.spawn", 2, sig, group)
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process groups")
+def test_ctrl_c_stops_a_single_worker_dmap_synth(tmp_path, cli_env):
+    """workers=1 drapes in the parent process, which must keep its Ctrl-C (a pool worker ignores it)."""
+    cmd = [script("dmap-synth"), f"out_dir={tmp_path / 'data'}", "categories=[skirt]", "count=2", "workers=1",
+           "body_resolution=low", "motion_frames=30", "min_frame=10", "edge_length=0.03", "target_vertices=0"]
+    log = tmp_path / "stderr.txt"
+    proc = subprocess.Popen(cmd, env=cli_env, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=log.open("w"),
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 120
+        while "0/2" not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)  # the progress bar is up: the first drape is under way
+        assert proc.poll() is None, log.read_text()[-2000:]
+        time.sleep(4.0)  # past the set-up, into the drape (~25 s a sample here)
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=60)
+        assert proc.returncode == 130 and "dmap: error: interrupted" in log.read_text()
+        assert not list((tmp_path / "data").rglob("*.npz"))  # no half-written sample
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigterm_to_dmap_evaluate_leaves_no_worker(tmp_path, cli_env):
     cmd = [script("dmap-evaluate"), "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"data={FIXTURE}",

@@ -355,7 +355,9 @@ def run_batch(config: SynthConfig, progress: bool = True) -> dict:
 
     tasks = [(c, i, cfg) for c, i in todo]
     if config.workers == 1 or len(tasks) <= 1:
-        _worker_init()
+        import torch
+
+        torch.set_num_threads(1)  # as a pool worker would; Ctrl-C stays with this process
         for t in tasks:
             record(_make_one(t))
     else:
