@@ -1,14 +1,16 @@
 """The photo front end on a real photograph, and the body fit measured on synthetic samples.
 
     python examples/photo.py astronaut              # docs/images/photo_astronaut.png
-    python examples/photo.py astronaut --full       # and the whole reconstruction, if its stages exist
+    python examples/photo.py astronaut --full --out DIR   # and the whole reconstruction into DIR
     python examples/photo.py body-fit --per-category 8   # the table of docs/photo.md
 
 ``astronaut`` needs scikit-image (its sample data ships the photo: ``pip install scikit-image``).
 It segments the suit and the person with GrabCut from hand-drawn boxes, frames the suit into the
 networks' frame, fits anny to the keypoints of ``examples/astronaut_keypoints.json`` (marked by
 hand on that photo) and the person silhouette, and draws the fitted body over the photo.
-``--full`` also runs the learned normal estimator and the rest of dmap-reconstruct on it.
+``--full`` then runs ``dmap-reconstruct`` on the photo with those boxes and keypoints
+(``experiment=from_rgb``: the photo network's N_F, the keypoint fit, the shipped networks, the prior
+and the refinement) into ``--out`` and copies its overlay and summary into ``docs/images``.
 
 ``body-fit`` fits the bodies of the validation split of ``data/synth`` from keypoints projected
 from the true body (with ``--noise`` pixels of Gaussian noise) and the true person silhouette,
@@ -112,31 +114,37 @@ def astronaut(args: argparse.Namespace) -> None:
     print(f"wrote {out.relative_to(REPO)}; framed {framing.input.size} from a {framing.to_source[0, 0] * 128:.0f}-pixel "
           f"window; body fit {body.camera.extent:.2f} m across the frame")
     if args.full:
-        full(photo, ctx, stages, registry)
+        full(args.out)
 
 
-def full(photo, ctx, stages, registry) -> None:
-    """The whole reconstruction with the learned normal estimator; says what is missing when it cannot run."""
+def reconstruct_command(photo_file: str, out: str) -> list[str]:
+    """The dmap-reconstruct command line of the astronaut's whole reconstruction."""
+    return ["dmap-reconstruct", f"input={photo_file}", "experiment=from_rgb", "framer=person_box", "segmenter=grabcut",
+            f"segmenter.box=[{','.join(map(str, GARMENT_BOX))}]", f"segmenter.person_box=[{','.join(map(str, PERSON_BOX))}]",
+            "segmenter.category=shirt", "body_estimator.keypoints.source=file",
+            f"body_estimator.keypoints.file={KEYPOINTS}", f"output_dir={out}", "overwrite=true"]
+
+
+def full(out: str) -> None:
+    """The whole reconstruction by dmap-reconstruct (GrabCut, the photo network's N_F, the keypoint fit,
+    the shipped networks, the prior and the refinement), then its overlay and summary into docs/images."""
+    import shutil
+    import subprocess
+    import tempfile
+
     import cv2
+    import skimage.data
 
-    from dmap.errors import DmapError
-    from dmap.frontend.overlay import reconstruction_overlay
-    from dmap.io import write_reconstruction
-    from dmap.pipeline import Pipeline
-
-    config = {**stages, "normal_estimator": "photo_net", "back_normal_model": "onnx", "mapping_model": "onnx",
-              "garment_prior": "disp", "body_refiner": "none", "garment_refiner": "none"}
-    try:
-        pipeline = Pipeline.from_config(config, registry)
-        result = pipeline.run(ctx, log=lambda line: print(line))
-    except DmapError as exc:
-        print(f"the whole reconstruction does not run yet: {exc}")
-        return
-    out = REPO / "outputs" / "photo_astronaut"
-    write_reconstruction(result, out)
-    cv2.imwrite(str(REPO / "docs" / "images" / "photo_astronaut_reconstruction.png"),
-                _tile(reconstruction_overlay(result, photo), 384)[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
-    print(f"wrote {out} and docs/images/photo_astronaut_reconstruction.png")
+    with tempfile.TemporaryDirectory() as tmp:
+        photo_file = str(Path(tmp) / "astronaut.png")
+        cv2.imwrite(photo_file, skimage.data.astronaut()[..., ::-1])
+        command = reconstruct_command(photo_file, out)
+        print(" ".join(command))
+        subprocess.run([shutil.which("dmap-reconstruct") or "dmap-reconstruct", *command[1:]], check=True)
+    for name, target in (("overlay.png", "photo_astronaut_reconstruction.jpg"), ("summary.png", "photo_astronaut_summary.jpg")):
+        image = cv2.imread(str(Path(out) / name))
+        cv2.imwrite(str(REPO / "docs" / "images" / target), image, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    print(f"wrote {out}, docs/images/photo_astronaut_reconstruction.jpg and photo_astronaut_summary.jpg")
 
 
 def body_fit(args: argparse.Namespace) -> None:
@@ -173,7 +181,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     a = sub.add_parser("astronaut", help="the front end on scikit-image's astronaut photo")
-    a.add_argument("--full", action="store_true", help="also run the whole reconstruction")
+    a.add_argument("--full", action="store_true", help="also run the whole reconstruction (dmap-reconstruct)")
+    a.add_argument("--out", default="astronaut_run", help="the reconstruction's run folder (with --full)")
     a.set_defaults(run=astronaut)
     b = sub.add_parser("body-fit", help="the body fit on synthetic samples")
     b.add_argument("--data", default=str(REPO / "data" / "synth"))
