@@ -941,7 +941,7 @@ def _write_textured_obj(path: Path, mesh: GarmentMeshData, texcoords: np.ndarray
     """An OBJ with ``mtllib``: ``v`` welded vertices, ``vt`` one per panel vertex, ``f v/vt``."""
     vop = np.asarray(mesh.vertex_of_panel, np.int64)
     faces = np.asarray(mesh.faces, np.int64)
-    lines = [f"# dmap-texture: v = welded 3D vertices (m), vt = canvas position of each panel vertex",
+    lines = ["# dmap-texture: v = welded 3D vertices (m), vt = canvas position of each panel vertex",
              f"mtllib {MTL_FILE}"]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices, np.float64)]
     lines += [f"vt {a:.7f} {b:.7f}" for a, b in np.asarray(texcoords, np.float64)]

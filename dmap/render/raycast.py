@@ -13,8 +13,6 @@ at ``<repo>/.cache/warp`` when that folder exists. The kernel compiles once (a f
 from __future__ import annotations
 
 import dataclasses
-import os
-from pathlib import Path
 
 import numpy as np
 

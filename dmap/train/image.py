@@ -17,7 +17,6 @@ Run-folder layout: ``checkpoint/`` (see ``dmap.train.diffusion``), ``loss.jsonl`
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass, field
 from typing import List, Optional
