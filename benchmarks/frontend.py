@@ -11,7 +11,8 @@ of ``data/synth`` (the first ``--per-category`` of each category), resized to ``
 and written as PNG files, so each run goes through the photo loader as a user's file does; no
 ground truth reaches the stages. ``--astronaut`` adds scikit-image's astronaut photograph with the
 configuration of ``docs/photo.md`` (GrabCut boxes, hand-marked keypoints). One untimed photo first
-loads the models. Prints seconds per stage (median, max) and the front end's total; record the
+loads the models (the astronaut's: a synthetic photo, so that its one timed run
+is a fresh pass of the network). Prints seconds per stage (median, max) and the front end's total; record the
 results in ``docs/benchmarks.md`` with the machine and its load.
 """
 
@@ -67,7 +68,7 @@ def photos(folder: Path, per_category: int, side: int) -> list[Path]:
     return out
 
 
-def measure(overrides: list[str], files: list[Path], threads: int) -> dict:
+def measure(overrides: list[str], files: list[Path], threads: int, warm: Path | None = None) -> dict:
     import torch
 
     torch.set_num_threads(threads)
@@ -78,7 +79,8 @@ def measure(overrides: list[str], files: list[Path], threads: int) -> dict:
     registry = store_configs()
     cfg = compose("reconstruct", ["experiment=from_rgb", "framer=person_box", *overrides], registry)
     pipeline = Pipeline.from_config(cfg, registry)
-    front_end(pipeline, load_context(str(files[0]), registry))  # loads the models
+    # loads the models; a photo of its own, since the photo network reuses its last pass on the same image
+    front_end(pipeline, load_context(str(warm or files[0]), registry))
     runs = [front_end(pipeline, load_context(str(f), registry)) for f in files]
     return {k: {"median": statistics.median(r[k] for r in runs), "max": max(r[k] for r in runs)}
             for k in (*FRONT_END, "total")} | {"photos": len(runs)}
@@ -108,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
 
             path = Path(tmp) / "astronaut.png"
             cv2.imwrite(str(path), skimage.data.astronaut()[..., ::-1])
-            results["astronaut"] = measure(ASTRONAUT, [path, path, path], args.threads)
+            results["astronaut"] = measure(ASTRONAUT, [path], args.threads, warm=files[0])
             _print("astronaut", results["astronaut"])
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
