@@ -1,7 +1,7 @@
 # dmap-train: train the DISP networks (ISP, paper Sec. 3.1; the UV diffusion prior, Sec. 3.2) and
 # collect them into a weight bundle. Fields and their meaning: dmap.train.settings.TrainSettings
 # (docs/training.md). Required: task=isp|prior|bundle; data.root for isp and prior.
-# task=photo|photo_bundle (the photo network, docs/photo_models.md) composes dmap.train.photo.PhotoCommand instead.
+# task=photo|photo_bundle train and bundle the photo network (docs/photo_models.md).
 defaults:
   - train_schema
   - _self_

@@ -31,20 +31,12 @@ from dmap.errors import ConfigError
 CONFIG_NAME = "train"
 
 
-def _photo_task(argv: Sequence[str]) -> bool:
-    """``task=photo|photo_bundle``: the photo network's own schema (``dmap.train.photo.PhotoCommand``)."""
-    return any(a.replace("'", "").replace('"', "") in ("task=photo", "task=photo_bundle") for a in argv)
-
-
-def _store_schema(photo: bool = False) -> None:
+def _store_schema() -> None:
     from hydra.core.config_store import ConfigStore
 
-    if photo:
-        from dmap.train.photo import PhotoCommand as schema
-    else:
-        from dmap.train.settings import TrainSettings as schema
+    from dmap.train.settings import TrainSettings
 
-    ConfigStore.instance().store(name="train_schema", node=schema, provider="dmap")
+    ConfigStore.instance().store(name="train_schema", node=TrainSettings, provider="dmap")
 
 
 def settings_from_cfg(cfg: Any) -> Any:
@@ -78,12 +70,7 @@ def run(cfg: Any) -> Any:
 
     from dmap.train.tasks import run_task
 
-    s = settings_from_cfg(cfg)
-    if type(s).__name__ == "PhotoCommand":
-        from dmap.train.photo import run_photo_command
-
-        return run_photo_command(s, OmegaConf.to_yaml(cfg))
-    return run_task(s, OmegaConf.to_yaml(cfg))
+    return run_task(settings_from_cfg(cfg), OmegaConf.to_yaml(cfg))
 
 
 def _preflight(argv: Sequence[str]) -> None:
@@ -105,10 +92,6 @@ def _preflight(argv: Sequence[str]) -> None:
     finally:
         GlobalHydra.instance().clear()
     s = settings_from_cfg(cfg)
-    if type(s).__name__ == "PhotoCommand":
-        from dmap.train.photo import validate_command
-
-        return validate_command(s)
     validate(s)
     if s.task == Task.prior:
         check_device(s.prior.device)
@@ -124,7 +107,7 @@ def _preflight(argv: Sequence[str]) -> None:
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    _store_schema(_photo_task(argv))
+    _store_schema()
     if not any(a in ("-m", "--multirun") for a in argv) and not any(a.startswith("--") for a in argv):
         run_guarded(lambda: _preflight(argv))
 

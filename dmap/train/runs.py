@@ -56,6 +56,8 @@ def default_out_dir(s: TrainSettings) -> Path:
         return default_weights_dir() / s.bundle.name
     if s.task == Task.image_bundle:
         return default_weights_dir() / s.image_bundle.name
+    if s.task == Task.photo_bundle:
+        return default_weights_dir() / s.photo_bundle.name
     return Path("runs") / s.task.value
 
 

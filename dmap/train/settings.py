@@ -28,6 +28,7 @@ from dmap.train.diffusion import Objective, TrainConfig
 from dmap.train.distributed import Backend
 from dmap.train.image import ImageModel, ImageTrainSettings
 from dmap.train.isp import ISPTrainConfig
+from dmap.train.photo_settings import PhotoBundleSettings, PhotoTrainSettings, validate_photo, validate_photo_bundle
 from dmap.types import CATEGORIES
 
 __all__ = ["Task", "Split", "Frame", "Target", "PriorWeights", "PriorDtype", "DataSettings", "ISPTask",
@@ -43,6 +44,8 @@ class Task(Choice):
     back_normals = "back_normals"
     mapping = "mapping"
     image_bundle = "image_bundle"
+    photo = "photo"
+    photo_bundle = "photo_bundle"
 
 
 class Split(Choice):
@@ -226,6 +229,8 @@ class TrainSettings:
         back_normals: ``task=back_normals`` (the back-normal model, ``dmap.train.image``).
         mapping: ``task=mapping`` (the mapping model).
         image_bundle: ``task=image_bundle``.
+        photo: ``task=photo`` (the photo network: mask and category, N_F, keypoints; ``dmap.train.photo``).
+        photo_bundle: ``task=photo_bundle``.
     """
 
     task: Task = MISSING
@@ -240,6 +245,8 @@ class TrainSettings:
     back_normals: ImageTrainSettings = field(default_factory=lambda: ImageTrainSettings(model=ImageModel.back_normals))
     mapping: ImageTrainSettings = field(default_factory=lambda: ImageTrainSettings(model=ImageModel.mapping))
     image_bundle: ImageBundleSettings = field(default_factory=ImageBundleSettings)
+    photo: PhotoTrainSettings = field(default_factory=PhotoTrainSettings)
+    photo_bundle: PhotoBundleSettings = field(default_factory=PhotoBundleSettings)
 
 
 def _check(cond: bool, message: str) -> None:
@@ -279,6 +286,12 @@ def validate(s: TrainSettings) -> None:
                "task=image_bundle needs image_bundle.back_normals_run=<run folder> and/or image_bundle.mapping_run=<run folder>")
         _check(bool(b.name) and "/" not in b.name and not b.name.startswith("."),
                f"image_bundle.name {b.name!r} must be a plain folder name, e.g. mapping-v1")
+        return
+    if s.task == Task.photo:
+        validate_photo(s.photo)
+        return
+    if s.task == Task.photo_bundle:
+        validate_photo_bundle(s.photo_bundle)
         return
     if s.task in (Task.back_normals, Task.mapping):
         m = getattr(s, s.task.value)

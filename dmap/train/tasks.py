@@ -349,6 +349,13 @@ def run_image_bundle(s: TrainSettings, out: Path, cfg_yaml: str) -> Path:
     return bundle_image_models({k: v for k, v in chosen.items() if v}, out, dtype=b.dtype.value)
 
 
+def _photo(name: str, s: TrainSettings, out: Path, cfg_yaml: str) -> Any:
+    """``task=photo`` and ``task=photo_bundle`` (``dmap.train.photo``, imported when run)."""
+    from dmap.train import photo
+
+    return getattr(photo, name)(s, out, cfg_yaml)
+
+
 TASKS: dict[Task, Callable[[TrainSettings, Path, str], Any]] = {
     Task.isp: run_isp,
     Task.prior: run_prior,
@@ -356,6 +363,8 @@ TASKS: dict[Task, Callable[[TrainSettings, Path, str], Any]] = {
     Task.back_normals: run_image_model,
     Task.mapping: run_image_model,
     Task.image_bundle: run_image_bundle,
+    Task.photo: lambda s, out, cfg_yaml: _photo("run_photo", s, out, cfg_yaml),
+    Task.photo_bundle: lambda s, out, cfg_yaml: _photo("run_photo_bundle", s, out, cfg_yaml),
 }
 """The function of each task: ``(settings, run folder, composed config as YAML) -> result``."""
 

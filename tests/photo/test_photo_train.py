@@ -59,12 +59,14 @@ def _check_bundle(run, bundle):
     """``task=photo_bundle`` of a run: fp16 weights with their checksums, val metrics of the stored file."""
     from dmap.disp.bundle import sha256_of
     from dmap.photo.predict import PhotoPredictor
-    from dmap.train.photo import PhotoBundleSettings, PhotoCommand, PhotoTask, run_photo_command
+    from dmap.train.photo_settings import PhotoBundleSettings
+    from dmap.train.settings import Task, TrainSettings
+    from dmap.train.tasks import run_task
 
-    cmd = PhotoCommand(task=PhotoTask.photo_bundle, out_dir=str(bundle),
-                       photo_bundle=PhotoBundleSettings(run=str(run), name="photo-test"))
+    cmd = TrainSettings(task=Task.photo_bundle, out_dir=str(bundle),
+                        photo_bundle=PhotoBundleSettings(run=str(run), name="photo-test"))
     cmd.data.root = str(FIXTURE)
-    run_photo_command(cmd, log=lambda *_: None)
+    run_task(cmd)
     manifest = json.loads((bundle / "manifest.json").read_text())
     entry = manifest["models"]["photo_net"]
     assert entry["dtype"] == "float16" and entry["data"]["num_samples"] >= 1 and "garment_iou" in entry["val"]["all"]
