@@ -1,5 +1,6 @@
 """Photo front end without training (issue 21): the ``person_box`` framer, the ``grabcut``
-segmenter, and the ``keypoint_fit`` and ``onnx`` body estimators.
+segmenter, and the ``keypoint_fit``, ``onnx`` and (optional, with the user's own model file) ``smpl``
+body estimators.
 
 Adapters around ``dmap.frontend`` (``docs/photo.md``): each config nests the method's settings
 (``dmap.frontend.settings``), the factories check the config and import their back ends, the
@@ -17,7 +18,7 @@ from dmap.frontend.settings import (BodyResolution, FrameOn, GarmentCategory, Gr
                                     KeypointSettings, KeypointSource)
 from dmap.hookspecs import hookimpl
 
-__all__ = ["PersonBoxFramerConfig", "GrabCutSegmenterConfig", "KeypointFitConfig", "OnnxBodyConfig"]
+__all__ = ["PersonBoxFramerConfig", "GrabCutSegmenterConfig", "KeypointFitConfig", "OnnxBodyConfig", "SmplBodyConfig"]
 
 
 @dataclass
@@ -111,6 +112,31 @@ class OnnxBodyConfig:
 
     def __post_init__(self) -> None:
         self.resolution = as_choice(BodyResolution, self.resolution, "body_estimator.resolution")
+
+
+@dataclass
+class SmplBodyConfig:
+    """anny fitted to an SMPL body: the user's own SMPL model file and an SMPL network's parameters.
+
+    Optional: dmap ships no SMPL file and never needs one (``docs/photo.md``, "SMPL").
+
+    Attributes:
+        model_file: the SMPL model as a ``.npz`` of its arrays (required; a ``.pkl`` is refused).
+        params: an SMPL parameter file (JSON, ``dmap.frontend.smpl.read_smpl_params``), or a folder
+            holding ``<input name>.json`` (required).
+        fit: the anny fit's settings (``dmap.frontend.settings.KeypointFitSettings``).
+        threads: torch CPU threads (0 = leave torch's setting).
+    """
+
+    name: str = "smpl"
+    model_file: str = "???"
+    params: str = "???"
+    fit: KeypointFitSettings = field(default_factory=KeypointFitSettings)
+    threads: int = 0
+
+    def __post_init__(self) -> None:
+        self.fit = nested(KeypointFitSettings, self.fit)
+        check_range("body_estimator.threads", self.threads, 0)
 
 
 class PersonBoxFramer:
@@ -230,6 +256,38 @@ class OnnxBodyEstimator:
         return self.net.estimate(inp.image, str(self.config.resolution))
 
 
+class SmplBodyEstimator:
+    """anny fitted to the keypoints and silhouette of a posed SMPL body (``dmap.frontend.smpl``)."""
+
+    def __init__(self, config: SmplBodyConfig) -> None:
+        from dmap.frontend.smpl import SmplModel
+        from dmap.registry import resolve_asset
+
+        self.model = SmplModel(resolve_asset(config.model_file))
+        self.config = config
+
+    def estimate(self, inp, segmentation, ctx):
+        from pathlib import Path
+
+        from dmap._torch import set_threads
+        from dmap.frontend.body_fit import body_estimate, fit_body
+        from dmap.frontend.smpl import read_smpl_params, smpl_observations
+        from dmap.frontend.types import source_view
+
+        c = self.config
+        set_threads(c.threads)
+        photo, photo_seg, to_photo = source_view(inp, segmentation, ctx.input)
+        path = Path(c.params)
+        if path.is_dir():
+            path = path / f"{ctx.input.name}.json"
+        if not path.is_file():
+            raise InputError(f"SMPL parameter file {path} does not exist; give body_estimator.params=<file.json or a "
+                             "folder of <input name>.json> (docs/photo.md, 'SMPL')")
+        smpl = smpl_observations(self.model, read_smpl_params(path), photo.size)
+        fit = fit_body(smpl["keypoints"], photo.size, smpl["silhouette"], photo_seg.garment_mask, c.fit)
+        return body_estimate(fit, to_photo, inp.size, smpl["keypoints"], c.fit.z_pad)
+
+
 def _framer(config):
     return PersonBoxFramer(nested(PersonBoxFramerConfig, config))
 
@@ -246,6 +304,10 @@ def _onnx_body(config):
     return OnnxBodyEstimator(nested(OnnxBodyConfig, config))
 
 
+def _smpl_body(config):
+    return SmplBodyEstimator(nested(SmplBodyConfig, config))
+
+
 @hookimpl
 def dmap_register_components(registry):
     registry.add("framer", "person_box", _framer, PersonBoxFramerConfig,
@@ -256,3 +318,5 @@ def dmap_register_components(registry):
                  "anny fitted to 2D keypoints (JSON file or keypoint model) and the person silhouette")
     registry.add("body_estimator", "onnx", _onnx_body, OnnxBodyConfig,
                  "ONNX human-mesh-recovery network returning anny parameters (docs/photo.md)")
+    registry.add("body_estimator", "smpl", _smpl_body, SmplBodyConfig,
+                 "optional: anny fitted to an SMPL network's body, with your own SMPL model file (docs/photo.md)")
