@@ -4,6 +4,12 @@ Two steps, so the slow prior runs once::
 
     python -m dmap.refine.measure priors  OUT [--per-category 3] [--protocol learned]  # the prior's garments, cached
     python -m dmap.refine.measure refine  OUT [KEY=VALUE ...] [--name NAME]  # refine, score before and after
+    python -m dmap.refine.measure body    OUT [KEY=VALUE ...] [--name NAME]  # a wrong body, refined
+
+The ``body`` step perturbs each cached garment's (true) body with
+``dmap.refine.body.perturb_body`` (seeded by the sample index), refines it with the body refiner
+(``KEY=VALUE`` overrides its settings), and reports the body's vertex and 3D keypoint errors before
+and after, and the garment refiner's CD with the perturbed, the refined and the true body.
 
 The prior is the default garment prior (``garment_prior=disp_from_skinned``) without refinement, on
 the observations of a protocol: ``ground_truth`` (default; ``experiment=ground_truth_mapping``,
@@ -22,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["cache_priors", "refine_cached", "main"]
+__all__ = ["cache_priors", "refine_cached", "refine_body_cached", "main"]
 
 
 PROTOCOLS = {"ground_truth": ["experiment=ground_truth_mapping", "body_refiner=none", "garment_refiner=none"],
@@ -108,9 +114,66 @@ def refine_cached(out: Path, overrides: Sequence[str] = (), name: str = "refine"
     return rows
 
 
+def refine_body_cached(out: Path, overrides: Sequence[str] = (), name: str = "body") -> list[dict[str, Any]]:
+    """The body refiner on a perturbed body for every cached garment of ``out`` (ground-truth protocol).
+
+    Returns:
+        One row per garment: the body's mean vertex and 3D keypoint distances to the true body (cm)
+        perturbed and refined, the garment refiner's CD (cm) with each body and the true one, the
+        body refiner's seconds and kept iteration; also written to ``OUT/<name>.json``.
+    """
+    from dataclasses import replace
+
+    from dmap.evaluate import apply_settings, score
+    from dmap.io import load_context
+    from dmap.refine.body import AnnyBody, perturb_body, refine_body
+    from dmap.refine.garment import refine_garment
+    from dmap.refine.settings import BodyRefineSettings, GarmentRefinerSettings
+
+    settings = apply_settings(BodyRefineSettings(), overrides)
+    rows = []
+    for path in sorted(out.glob("*.pkl")):
+        record = pickle.loads(path.read_bytes())
+        obs, prior = record["observations"], record["prior"]
+        ctx = load_context(record["sample"])
+        truth = obs.body
+        index = int(path.stem.rsplit("_", 1)[1])
+        wrong = perturb_body(truth, rng=index)
+        start = time.perf_counter()
+        refined = refine_body(replace(obs, body=wrong), settings)
+        seconds = time.perf_counter() - start
+        anny = AnnyBody(truth)
+
+        def errors(body: Any) -> tuple[float, float]:
+            import numpy as np
+            import torch
+
+            v, t = np.asarray(body.vertices, np.float64), np.asarray(truth.vertices, np.float64)
+            kp = [anny.keypoints(torch.as_tensor(x)).numpy() for x in (v, t)]
+            return (float(100 * np.linalg.norm(v - t, axis=1).mean()),
+                    float(100 * np.linalg.norm(kp[0] - kp[1], axis=1).mean()))
+
+        row = {"category": obs.category, "sample": record["sample"], "seconds": seconds,
+               "kept_iteration": refined.diagnostics.get("kept_iteration"),
+               "prior_cd": score(prior.posed.mesh, ctx.ground_truth)["chamfer_cm"]}
+        for key, body in (("perturbed", wrong), ("refined", refined.body), ("true", truth)):
+            if key != "true":
+                row[f"{key}_vertex_cm"], row[f"{key}_keypoint_cm"] = errors(body)
+            garment = refine_garment(prior, replace(obs, body=body), GarmentRefinerSettings())
+            row[f"garment_cd_{key}_body"] = score(garment.posed.mesh, ctx.ground_truth)["chamfer_cm"]
+        rows.append(row)
+        print(f"{path.stem}: body {row['perturbed_vertex_cm']:.2f} -> {row['refined_vertex_cm']:.2f} cm "
+              f"(keypoints {row['perturbed_keypoint_cm']:.2f} -> {row['refined_keypoint_cm']:.2f}); garment CD "
+              f"prior {row['prior_cd']:.3f}, perturbed {row['garment_cd_perturbed_body']:.3f}, refined "
+              f"{row['garment_cd_refined_body']:.3f}, true {row['garment_cd_true_body']:.3f}; {seconds:.1f} s",
+              flush=True)
+    (out / f"{name}.json").write_text(json.dumps(rows, indent=1, default=str))
+    return rows
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("step", choices=("priors", "refine"))
+    parser.add_argument("step", choices=("priors", "refine", "body"))
     parser.add_argument("out", type=Path)
     parser.add_argument("overrides", nargs="*")
     parser.add_argument("--per-category", type=int, default=3)
@@ -125,6 +188,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     if args.step == "priors":
         cache_priors(args.out, args.data, args.per_category, protocol=args.protocol)
+    elif args.step == "body":
+        refine_body_cached(args.out, args.overrides, "body" if args.name == "refine" else args.name)
     else:
         refine_cached(args.out, args.overrides, args.name)
 
