@@ -115,6 +115,7 @@ def test_a_garment_made_in_the_camera_of_an_estimated_body_is_scored_in_the_samp
     m = score(garment, truth, body=body)
     assert m["image_aligned"] == 1.0 and m["chamfer_cm"] < 1e-3 and m["iou"] == 1.0
     assert score(garment, truth)["chamfer_cm"] > 5  # unaligned it lies elsewhere
+    assert "image_aligned" not in score(truth.garment_mesh(truth.garment_vertices), truth, body=SimpleNamespace(camera=cam))
     # the sample's own camera: nothing moves, whatever the body
     same = SimpleNamespace(camera=cam)
     assert image_aligned(truth.garment_vertices, same, truth)[1] is False

@@ -53,7 +53,8 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None, body: Any
         mirrored back silhouette equals the front one, else the mean of both), ``iou_fine`` (the
         same IoU with both garments rendered by a camera whose pixels are at most
         ``fine_pixel_m`` wide, :func:`fine_camera`; only when ``fine_pixel_m`` is given) and
-        ``normal_consistency``; ``image_aligned`` (1.0 or 0.0) when ``body`` is given.
+        ``normal_consistency``; ``image_aligned: 1.0`` when the garment was moved by
+        :func:`image_aligned` (absent otherwise).
     """
     from dmap.metrics import compare_meshes, mask_iou
 
@@ -77,8 +78,8 @@ def score(garment: Any, truth: Any, fine_pixel_m: float | None = None, body: Any
     surface = compare_meshes((v, f), (gt_v, gt_f))  # one sampling for all
     out = {"chamfer_cm": surface["chamfer_cm"], "chamfer_points_cm": surface["chamfer_points_cm"], "iou": iou,
            **out, "normal_consistency": surface["normal_consistency"]}
-    if aligned is not None:
-        out["image_aligned"] = float(aligned)
+    if aligned:  # marked only when it moved: the oracle-body rows keep their keys
+        out["image_aligned"] = 1.0
     return out
 
 
