@@ -162,10 +162,12 @@ def body_fit(args: argparse.Namespace) -> None:
         data = SyntheticDataset(args.data, [category], split=args.split)
         picks = np.linspace(0, len(data) - 1, min(args.per_category, len(data))).round().astype(int)
         cases = measure_body_fit((data[int(i)] for i in picks), settings, args.noise, args.in_frame,
-                                 log=lambda c: print(f"  {c}", flush=True))
+                                 log=lambda c: print(f"  {c}", flush=True), estimated=args.estimated,
+                                 min_keypoints=2 if args.estimated else 4)
         rows.append((category, cases))
-    print(f"\n{args.split} split of {args.data}, {args.noise:g} px keypoint noise, "
-          f"{'keypoints inside the image only' if args.in_frame else 'all 23 keypoints'}, {args.iterations} iterations")
+    given = ("the photo network's keypoints and masks" if args.estimated else
+             f"{args.noise:g} px keypoint noise, " + ("keypoints inside the image only" if args.in_frame else "all 23 keypoints"))
+    print(f"\n{args.split} split of {args.data}, {given}, {args.iterations} iterations")
     print("| category | samples | A-pose start (cm) | fit (cm) | start, size aligned (cm) | fit, size aligned (cm) "
           "| fit better | s / body |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -191,6 +193,8 @@ def main() -> None:
     b.add_argument("--noise", type=float, default=1.0, help="pixels of keypoint noise (128-pixel images)")
     b.add_argument("--iterations", type=int, default=120)
     b.add_argument("--in-frame", action="store_true", help="only the keypoints inside the image are known")
+    b.add_argument("--estimated", action="store_true",
+                   help="keypoints and masks from the photo network on the RGB render (experiment=from_rgb's)")
     b.add_argument("--threads", type=int, default=1)
     b.set_defaults(run=body_fit)
     args = parser.parse_args()

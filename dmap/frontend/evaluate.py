@@ -10,6 +10,11 @@ orthographic image says nothing about the depth of the body, and the fitted came
 where it likes, so only the root-relative shape and pose are measured. The A-pose start of the fit
 (average shape, rigidly aligned) is measured the same way (``rest_cm``).
 
+With ``estimated=True`` nothing comes from the ground truth but the error's reference: the
+keypoints (thresholded as the pipeline thresholds them), the garment mask and the person mask are
+the photo network's on the sample's RGB render (``dmap.photo.keypoints.estimate_person``), as
+``experiment=from_rgb`` gives them to the fit.
+
 ``python examples/photo.py body-fit`` prints the table of ``docs/photo.md``.
 """
 
@@ -80,8 +85,13 @@ class FitCase:
 
 
 def fit_case(sample: Any, settings: KeypointFitSettings | None = None, noise_px: float = 1.0, seed: int = 0,
-             in_frame_only: bool = False, silhouette: bool = True) -> FitCase:
-    """Fit one sample's body from its keypoints and silhouettes and measure it (module docstring)."""
+             in_frame_only: bool = False, silhouette: bool = True, estimated: bool = False,
+             min_keypoints: int = 4) -> FitCase:
+    """Fit one sample's body from its keypoints and silhouettes and measure it (module docstring).
+
+    Raises:
+        InputError: fewer than ``min_keypoints`` keypoints (only with ``estimated``).
+    """
     from dataclasses import replace
 
     from dmap.body import BodyModel
@@ -90,11 +100,20 @@ def fit_case(sample: Any, settings: KeypointFitSettings | None = None, noise_px:
     resolution = str(sample.body_params["resolution"])
     settings = replace(settings or KeypointFitSettings(), output_resolution=resolution)
     r = sample.renders
-    garment = r["garment_mask_front"]
-    person = garment | (r["body_parts_front"] > 0)
-    kp = sample_keypoints(sample, noise_px, np.random.default_rng([seed, sample.index]), in_frame_only)
+    if estimated:
+        from dmap.photo.keypoints import CONFIDENCE_THRESHOLD, estimate_person
+
+        seen = estimate_person(np.asarray(r["rgb"], np.float32))
+        garment, person = seen.garment_mask, seen.person_mask | seen.garment_mask
+        kp = np.asarray(seen.keypoints, np.float64).copy()
+        kp[kp[:, 2] < CONFIDENCE_THRESHOLD, 2] = 0.0
+    else:
+        garment = r["garment_mask_front"]
+        person = garment | (r["body_parts_front"] > 0)
+        kp = sample_keypoints(sample, noise_px, np.random.default_rng([seed, sample.index]), in_frame_only)
     t0 = time.perf_counter()
-    fit = fit_body(kp, garment.shape, person if silhouette else None, garment if silhouette else None, settings)
+    fit = fit_body(kp, garment.shape, person if silhouette else None, garment if silhouette else None, settings,
+                   min_keypoints)
     seconds = time.perf_counter() - t0
     weights = np.asarray(BodyModel(resolution)._keypoint_regressor[0], np.float64)
     truth = np.asarray(sample.body_vertices, np.float64)
@@ -105,11 +124,23 @@ def fit_case(sample: Any, settings: KeypointFitSettings | None = None, noise_px:
 
 
 def measure_body_fit(samples: Iterable[Any], settings: KeypointFitSettings | None = None, noise_px: float = 1.0,
-                     in_frame_only: bool = False, silhouette: bool = True, log: Any = None) -> list[FitCase]:
-    """:func:`fit_case` of every sample (``log``: called with each case)."""
+                     in_frame_only: bool = False, silhouette: bool = True, log: Any = None,
+                     estimated: bool = False, min_keypoints: int = 4) -> list[FitCase]:
+    """:func:`fit_case` of every sample (``log``: called with each case); with ``estimated`` a sample
+    whose keypoints are too few is skipped (``log`` gets its one-line reason)."""
+    from dmap.errors import InputError
+
     cases = []
     for sample in samples:
-        case = fit_case(sample, settings, noise_px, in_frame_only=in_frame_only, silhouette=silhouette)
+        try:
+            case = fit_case(sample, settings, noise_px, in_frame_only=in_frame_only, silhouette=silhouette,
+                            estimated=estimated, min_keypoints=min_keypoints)
+        except InputError as exc:
+            if not estimated:
+                raise
+            if log is not None:
+                log(f"{sample.category}/{sample.index:06d}: skipped: {exc}")
+            continue
         cases.append(case)
         if log is not None:
             log(case)
