@@ -23,7 +23,6 @@ import json
 import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,19 +33,11 @@ ASTRONAUT = ["segmenter=grabcut", "segmenter.box=[10,185,370,512]", "segmenter.p
 
 
 def front_end(pipeline, ctx) -> dict[str, float]:
-    """Run the four front-end stages of ``pipeline`` on ``ctx`` as ``Pipeline.run`` does; seconds per stage."""
-    st, inp, seconds = pipeline.stages, ctx.input, {}
+    """Seconds per front-end stage of ``pipeline`` on ``ctx`` (``Pipeline.front_end``, timed as ``run`` times it)."""
+    from dmap.pipeline import stage_timer
 
-    def timed(name, fn):
-        t0 = time.perf_counter()
-        out = fn()
-        seconds[name] = time.perf_counter() - t0
-        return out
-
-    seg = timed("segmenter", lambda: st["segmenter"].segment(inp, ctx))
-    framing = timed("framer", lambda: st["framer"].frame(inp, seg, ctx))
-    timed("normal_estimator", lambda: st["normal_estimator"].estimate(framing.input, framing.segmentation, ctx))
-    timed("body_estimator", lambda: st["body_estimator"].estimate(framing.input, framing.segmentation, ctx))
+    seconds: dict[str, float] = {}
+    pipeline.front_end(ctx, stage_timer(seconds, None))
     seconds["total"] = sum(seconds[s] for s in FRONT_END)
     return seconds
 

@@ -127,22 +127,11 @@ class Pipeline:
         """
         ctx = run if isinstance(run, RunContext) else RunContext(run)
         timings: dict[str, float] = {}
-
-        def timed(name: str, fn: Callable[[], Any]) -> Any:
-            t0 = time.perf_counter()
-            out = fn()
-            timings[name] = time.perf_counter() - t0
-            if log is not None:
-                log(f"{name}: {timings[name]:.2f} s")
-            return out
-
-        st, inp = self.stages, ctx.input
-        seg = timed("segmenter", lambda: st["segmenter"].segment(inp, ctx))
-        framing = timed("framer", lambda: st["framer"].frame(inp, seg, ctx))
+        timed = stage_timer(timings, log)
+        st = self.stages
+        framing, normals, body = self.front_end(ctx, timed)
         framed, seg = framing.input, framing.segmentation
         category = framed.category or seg.category  # Observations.category
-        normals = timed("normal_estimator", lambda: st["normal_estimator"].estimate(framed, seg, ctx))
-        body = timed("body_estimator", lambda: st["body_estimator"].estimate(framed, seg, ctx))
         normals = timed("back_normal_model", lambda: st["back_normal_model"].predict(normals, body, category, ctx))
         mapping = timed("mapping_model", lambda: st["mapping_model"].predict(normals, body, category, ctx))
         partial = timed("back_projection", lambda: self.back_project(body.camera or framed.camera, mapping))
@@ -153,6 +142,26 @@ class Pipeline:
         garment = timed("garment_refiner", lambda: st["garment_refiner"].refine(prior, obs_refined, ctx))
         _check_finite_vertices(garment.posed.mesh.vertices)
         return Reconstruction(obs, prior, garment.posed, garment.rest, body_refined, timings)
+
+    def front_end(self, run: RunContext, timed: Callable[[str, Callable[[], Any]], Any] | None = None) -> tuple:
+        """The stages before the back normals: segmenter, framer, normal estimator, body estimator.
+
+        Args:
+            run: the input in its run context.
+            timed: ``timed(stage name, thunk)`` runs each stage (``run`` passes its timer);
+                ``None`` runs them untimed.
+
+        Returns:
+            ``(framing, front normals, body estimate)``.
+        """
+        timed = timed or (lambda name, fn: fn())
+        st, inp = self.stages, run.input
+        seg = timed("segmenter", lambda: st["segmenter"].segment(inp, run))
+        framing = timed("framer", lambda: st["framer"].frame(inp, seg, run))
+        framed, seg = framing.input, framing.segmentation
+        normals = timed("normal_estimator", lambda: st["normal_estimator"].estimate(framed, seg, run))
+        body = timed("body_estimator", lambda: st["body_estimator"].estimate(framed, seg, run))
+        return framing, normals, body
 
     def back_project(self, camera: Any, mapping: Any) -> PartialUVMap:
         """Assemble U~ and M~ from the mapping output (paper Sec. 4.2)."""
@@ -218,3 +227,17 @@ def _check_finite_vertices(vertices: Any) -> None:
             "the reconstructed garment has NaN or infinite vertices; lower the refiner's learning rate "
             "or disable refinement (experiment=no_refine)"
         )
+
+
+def stage_timer(timings: dict[str, float], log: Callable[[str], None] | None) -> Callable[[str, Callable[[], Any]], Any]:
+    """``timed(name, fn)``: runs ``fn``, records its seconds in ``timings[name]`` and logs a line."""
+
+    def timed(name: str, fn: Callable[[], Any]) -> Any:
+        t0 = time.perf_counter()
+        out = fn()
+        timings[name] = time.perf_counter() - t0
+        if log is not None:
+            log(f"{name}: {timings[name]:.2f} s")
+        return out
+
+    return timed

@@ -128,7 +128,6 @@ def reconstruct_command(photo_file: str, out: str) -> list[str]:
 def full(out: str) -> None:
     """The whole reconstruction by dmap-reconstruct (GrabCut, the photo network's N_F, the keypoint fit,
     the shipped networks, the prior and the refinement), then its overlay and summary into docs/images."""
-    import shutil
     import subprocess
     import tempfile
 
@@ -140,7 +139,7 @@ def full(out: str) -> None:
         cv2.imwrite(photo_file, skimage.data.astronaut()[..., ::-1])
         command = reconstruct_command(photo_file, out)
         print(" ".join(command))
-        subprocess.run([shutil.which("dmap-reconstruct") or "dmap-reconstruct", *command[1:]], check=True)
+        subprocess.run([str(Path(sys.executable).parent / "dmap-reconstruct"), *command[1:]], check=True)
     for name, target in (("overlay.png", "photo_astronaut_reconstruction.jpg"), ("summary.png", "photo_astronaut_summary.jpg")):
         image = cv2.imread(str(Path(out) / name))
         cv2.imwrite(str(REPO / "docs" / "images" / target), image, [cv2.IMWRITE_JPEG_QUALITY, 85])

@@ -224,14 +224,14 @@ class KeypointFitBodyEstimator:
         from dmap._torch import set_threads
         from dmap.frontend.body_fit import body_estimate, fit_body
         from dmap.frontend.framing import to_source_pixels
-        from dmap.frontend.keypoints import check_keypoints, keypoints_file, read_keypoints
+        from dmap.frontend.keypoints import check_keypoints, input_file, read_keypoints
         from dmap.frontend.types import file_scale, person_mask_of, source_view
 
         c = self.config
         set_threads(c.threads)
         photo, photo_seg, to_photo = source_view(inp, segmentation, ctx.input)
         if self.model is None:
-            path = keypoints_file(c.keypoints.file, ctx.input.name)
+            path = input_file(c.keypoints.file, ctx.input.name)
             keypoints = read_keypoints(path, photo.size, file_scale(photo))
         else:
             framed = check_keypoints(self.model(inp.image, segmentation.garment_mask),
@@ -267,22 +267,16 @@ class SmplBodyEstimator:
         self.config = config
 
     def estimate(self, inp, segmentation, ctx):
-        from pathlib import Path
-
         from dmap._torch import set_threads
         from dmap.frontend.body_fit import body_estimate, fit_body
+        from dmap.frontend.keypoints import input_file
         from dmap.frontend.smpl import read_smpl_params, smpl_observations
         from dmap.frontend.types import source_view
 
         c = self.config
         set_threads(c.threads)
         photo, photo_seg, to_photo = source_view(inp, segmentation, ctx.input)
-        path = Path(c.params)
-        if path.is_dir():
-            path = path / f"{ctx.input.name}.json"
-        if not path.is_file():
-            raise InputError(f"SMPL parameter file {path} does not exist; give body_estimator.params=<file.json or a "
-                             "folder of <input name>.json> (docs/photo.md, 'SMPL')")
+        path = input_file(c.params, ctx.input.name, "SMPL parameter file", "body_estimator.params")
         smpl = smpl_observations(self.model, read_smpl_params(path), photo.size)
         fit = fit_body(smpl["keypoints"], photo.size, smpl["silhouette"], photo_seg.garment_mask, c.fit)
         return body_estimate(fit, to_photo, inp.size, smpl["keypoints"], c.fit.z_pad)

@@ -119,10 +119,10 @@ def image_aligned(vertices: np.ndarray, body: Any, truth: Any, faces: Any = None
         raise ValueError("cannot align a reconstruction made in another camera unless both cameras are orthographic")
     pixels, depth = own.project(v, "front")
     k = float(theirs.metres_per_pixel(np.zeros(1))[0] / own.metres_per_pixel(np.zeros(1))[0])
-    moved = theirs.unproject(pixels, depth * k, "front")
     true_v = np.asarray(truth.garment_vertices, np.float64)
+    # the move scales every length by k, so the area weights of the garment's own frame serve
     shift = (_mean_depth(true_v, theirs.depth_of(true_v, "front"), truth.garment.mesh_faces)
-             - _mean_depth(moved, theirs.depth_of(moved, "front"), faces))
+             - _mean_depth(v, depth * k, faces))
     moved = theirs.unproject(pixels, depth * k + shift, "front")
     return np.asarray(moved, np.float32), True
 

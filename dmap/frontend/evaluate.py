@@ -101,12 +101,12 @@ def fit_case(sample: Any, settings: KeypointFitSettings | None = None, noise_px:
     settings = replace(settings or KeypointFitSettings(), output_resolution=resolution)
     r = sample.renders
     if estimated:
-        from dmap.photo.keypoints import CONFIDENCE_THRESHOLD, estimate_person
+        from dmap.photo.keypoints import estimate_keypoints, estimate_person
 
-        seen = estimate_person(np.asarray(r["rgb"], np.float32))
+        rgb = np.asarray(r["rgb"], np.float32)
+        seen = estimate_person(rgb)
         garment, person = seen.garment_mask, seen.person_mask | seen.garment_mask
-        kp = np.asarray(seen.keypoints, np.float64).copy()
-        kp[kp[:, 2] < CONFIDENCE_THRESHOLD, 2] = 0.0
+        kp = estimate_keypoints(rgb).astype(np.float64)  # thresholded; the network's pass is reused
     else:
         garment = r["garment_mask_front"]
         person = garment | (r["body_parts_front"] > 0)

@@ -35,7 +35,7 @@ import numpy as np
 
 from dmap.errors import ConfigError, InputError
 
-__all__ = ["KEYPOINT_NAMES", "COCO_BODY", "read_keypoints", "keypoints_file", "write_keypoints",
+__all__ = ["KEYPOINT_NAMES", "COCO_BODY", "read_keypoints", "input_file", "write_keypoints",
            "load_keypoint_model", "check_keypoints"]
 
 KEYPOINT_NAMES: tuple[str, ...] = (
@@ -69,17 +69,19 @@ def check_keypoints(points: Any, what: str) -> np.ndarray:
     return a
 
 
-def keypoints_file(location: str | os.PathLike, name: str) -> Path:
-    """The keypoint file of input ``name``: ``location`` itself, or ``<location>/<name>.json`` for a folder.
+def input_file(location: str | os.PathLike, name: str, what: str = "keypoint file",
+               setting: str = "body_estimator.keypoints.file") -> Path:
+    """The per-input JSON file of input ``name``: ``location`` itself, or ``<location>/<name>.json``
+    for a folder (keypoint files, SMPL parameter files).
 
     Raises:
-        InputError: no such file.
+        InputError: no such file (naming ``what`` and the ``setting`` that gives it).
     """
     p = Path(location)
     if p.is_dir():
         p = p / f"{name}.json"
     if not p.is_file():
-        raise InputError(f"keypoint file {p} does not exist; give body_estimator.keypoints.file=<file.json or a "
+        raise InputError(f"{what} {p} does not exist; give {setting}=<file.json or a "
                          "folder of <input name>.json> (format in docs/photo.md)")
     return p
 

@@ -82,7 +82,7 @@ class SmplModel:
         if arrays["shapedirs"].ndim != 3 or arrays["shapedirs"].shape[:2] != (n, 3):
             raise ModelFileError(f"SMPL model file {p}: shapedirs is {arrays['shapedirs'].shape}, expected ({n}, 3, B)")
         posedirs = arrays["posedirs"]
-        if posedirs.shape not in ((n, 3, 9 * (SMPL_JOINTS - 1)),):
+        if posedirs.shape != (n, 3, 9 * (SMPL_JOINTS - 1)):
             raise ModelFileError(f"SMPL model file {p}: posedirs is {posedirs.shape}, expected ({n}, 3, 207)")
         f = arrays["f"]
         if f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= n:
@@ -213,13 +213,13 @@ def smpl_observations(model: SmplModel, params: Mapping[str, Any], photo_size: t
     z = vertices[:, 2]
     camera = OrthographicCamera(height=h, width=w, extent=extent, center=(cx, cy),
                                 z_front=float(z.max() + 1.0), z_back=float(z.min() - 1.0))
-    keypoints = np.zeros((len(KEYPOINT_NAMES), 3))
     points = {name: joints[j] for name, j in JOINT_KEYPOINTS.items()}
     if len(vertices) == 6890:
         points.update({name: vertices[v] for name, v in FACE_VERTICES.items()})
-    for name, point in points.items():
-        pix, _ = camera.project(point[None], "front")
-        keypoints[KEYPOINT_NAMES.index(name)] = (*pix[0], HIP_CONFIDENCE if name.endswith("_hip") else 1.0)
+    rows = [KEYPOINT_NAMES.index(name) for name in points]
+    keypoints = np.zeros((len(KEYPOINT_NAMES), 3))
+    keypoints[rows, :2], _ = camera.project(np.stack(list(points.values())), "front")
+    keypoints[rows, 2] = [HIP_CONFIDENCE if name.endswith("_hip") else 1.0 for name in points]
     pix, _ = camera.project(vertices, "front")
     silhouette = np.zeros((h, w), np.uint8)
     triangles = np.round((pix[model.faces] - 0.5) * 16).astype(np.int32)  # pixel centres, 4 bits of subpixel

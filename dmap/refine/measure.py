@@ -143,22 +143,12 @@ def refine_body_cached(out: Path, overrides: Sequence[str] = (), name: str = "bo
         refined = refine_body(replace(obs, body=wrong), settings)
         seconds = time.perf_counter() - start
         anny = AnnyBody(truth)
-
-        def errors(body: Any) -> tuple[float, float]:
-            import numpy as np
-            import torch
-
-            v, t = np.asarray(body.vertices, np.float64), np.asarray(truth.vertices, np.float64)
-            kp = [anny.keypoints(torch.as_tensor(x)).numpy() for x in (v, t)]
-            return (float(100 * np.linalg.norm(v - t, axis=1).mean()),
-                    float(100 * np.linalg.norm(kp[0] - kp[1], axis=1).mean()))
-
         row = {"category": obs.category, "sample": record["sample"], "seconds": seconds,
                "kept_iteration": refined.diagnostics.get("kept_iteration"),
                "prior_cd": score(prior.posed.mesh, ctx.ground_truth)["chamfer_cm"]}
         for key, body in (("perturbed", wrong), ("refined", refined.body), ("true", truth)):
             if key != "true":
-                row[f"{key}_vertex_cm"], row[f"{key}_keypoint_cm"] = errors(body)
+                row[f"{key}_vertex_cm"], row[f"{key}_keypoint_cm"] = _body_errors_cm(body, truth, anny)
             garment = refine_garment(prior, replace(obs, body=body), GarmentRefinerSettings())
             row[f"garment_cd_{key}_body"] = score(garment.posed.mesh, ctx.ground_truth)["chamfer_cm"]
         rows.append(row)
@@ -169,6 +159,17 @@ def refine_body_cached(out: Path, overrides: Sequence[str] = (), name: str = "bo
               flush=True)
     (out / f"{name}.json").write_text(json.dumps(rows, indent=1, default=str))
     return rows
+
+
+def _body_errors_cm(body: Any, truth: Any, anny: Any) -> tuple[float, float]:
+    """Mean vertex and 3D keypoint distances (cm) of a body estimate to the true one (same mesh)."""
+    import numpy as np
+    import torch
+
+    v, t = np.asarray(body.vertices, np.float64), np.asarray(truth.vertices, np.float64)
+    kp = [anny.keypoints(torch.as_tensor(x)).numpy() for x in (v, t)]
+    return (float(100 * np.linalg.norm(v - t, axis=1).mean()),
+            float(100 * np.linalg.norm(kp[0] - kp[1], axis=1).mean()))
 
 
 def main(argv: Sequence[str] | None = None) -> None:

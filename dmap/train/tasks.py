@@ -349,11 +349,18 @@ def run_image_bundle(s: TrainSettings, out: Path, cfg_yaml: str) -> Path:
     return bundle_image_models({k: v for k, v in chosen.items() if v}, out, dtype=b.dtype.value)
 
 
-def _photo(name: str, s: TrainSettings, out: Path, cfg_yaml: str) -> Any:
-    """``task=photo`` and ``task=photo_bundle`` (``dmap.train.photo``, imported when run)."""
-    from dmap.train import photo
+def run_photo(s: TrainSettings, out: Path, cfg_yaml: str) -> Any:
+    """``task=photo``: the photo network (``dmap.train.photo``)."""
+    from dmap.train.photo import run_photo as train
 
-    return getattr(photo, name)(s, out, cfg_yaml)
+    return train(s, out, cfg_yaml)
+
+
+def run_photo_bundle(s: TrainSettings, out: Path, cfg_yaml: str) -> Path:
+    """``task=photo_bundle``: a photo run's weights into a bundle with a manifest."""
+    from dmap.train.photo import run_photo_bundle as bundle
+
+    return bundle(s, out, cfg_yaml)
 
 
 TASKS: dict[Task, Callable[[TrainSettings, Path, str], Any]] = {
@@ -363,8 +370,8 @@ TASKS: dict[Task, Callable[[TrainSettings, Path, str], Any]] = {
     Task.back_normals: run_image_model,
     Task.mapping: run_image_model,
     Task.image_bundle: run_image_bundle,
-    Task.photo: lambda s, out, cfg_yaml: _photo("run_photo", s, out, cfg_yaml),
-    Task.photo_bundle: lambda s, out, cfg_yaml: _photo("run_photo_bundle", s, out, cfg_yaml),
+    Task.photo: run_photo,
+    Task.photo_bundle: run_photo_bundle,
 }
 """The function of each task: ``(settings, run folder, composed config as YAML) -> result``."""
 
