@@ -135,6 +135,7 @@ def test_descriptors_of_a_sample():
 # ------------------------------------------------------------------------------------- run key
 def test_run_key_follows_the_reconstruction_and_the_weights_content(tmp_path):
     from dmap.evaluation.runkey import run_key
+    from dmap.export.bundle import SHIPPED
     from dmap.registry import resolve_asset
 
     base = run_key(compose_evaluate(tmp_path / "a", data=tmp_path))
@@ -146,7 +147,7 @@ def test_run_key_follows_the_reconstruction_and_the_weights_content(tmp_path):
     assert run_key(compose_evaluate(tmp_path / "a", "seed=1")).digest != base.digest
     # the mapping network by content: a copy elsewhere keeps the key, a changed file changes it
     weights = tmp_path / "back_normals"
-    shutil.copytree(resolve_asset("builtin://weights/mapping-v1/back_normals"), weights)
+    shutil.copytree(resolve_asset(f"{SHIPPED['image_models']}/back_normals"), weights)
     shipped = run_key(compose_evaluate(tmp_path / "a", base=()))
     assert shipped.weights["back_normal_model.weights"]["sha256"] is not None
     moved = run_key(compose_evaluate(tmp_path / "a", f"back_normal_model.weights={weights}", base=()))
@@ -182,6 +183,25 @@ def test_a_run_writes_records_a_table_with_spread_and_plots(reference):
     assert f"Run key `{run['run_key'][:12]}`" in table and "2 samples chosen: 2 scored" in table
     for name in ("metrics_by_category.png", "error_vs_looseness.png", "error_vs_pose.png"):
         assert (reference / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_refined_run_scores_its_prior_as_the_run_without_refinement(reference, tmp_path):
+    from dmap.evaluation.scoring import METRICS
+
+    base = tuple(o for o in CHEAP if not o.startswith("garment_refiner="))  # the default garment refiner
+    cfg = compose_evaluate(tmp_path / "refined", "categories=[shirt]", "garment_refiner.ndf.iterations=3",
+                           "garment_refiner.vertices.iterations=2", base=base)
+    from dmap.cli.evaluate import run
+
+    out = run(cfg, [*base, "categories=[shirt]"])
+    record = json.loads((out / "samples" / "shirt_000000.json").read_text())
+    assert set(record["prior"]["metrics"]) == set(METRICS) and 0 < record["prior"]["seconds"] < record["seconds"]
+    assert record["prior"]["metrics"] == metrics_of(reference)["shirt_000000"]  # the same prior, no refinement
+    assert record["metrics"] != record["prior"]["metrics"]
+    prior = json.loads((out / "prior" / "results.json").read_text())
+    assert prior["config"]["stage"] == "garment_prior" and prior["samples"][0]["chamfer_cm"] == record["prior"]["metrics"]["chamfer_cm"]
+    assert "before refinement" in (out / "prior" / "results.md").read_text()
+    assert not (reference / "prior").exists()  # nothing to add when no refiner changed the garment
 
 
 def test_the_same_command_twice_gives_the_same_metrics(reference, tmp_path):

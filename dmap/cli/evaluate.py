@@ -31,6 +31,7 @@ import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Sequence
 
 from dmap.cli.common import fail, quote_override, run_hydra_job
@@ -117,7 +118,8 @@ def _report(cfg: Any, choice: SampleChoice, key: Any, folder: Any, rows: Sequenc
     from omegaconf import OmegaConf
 
     from dmap.errors import InputError
-    from dmap.evaluation.report import write_report
+    from dmap.evaluation.report import prior_rows, write_report
+    from dmap.evaluation.store import PRIOR_FOLDER
     from dmap.registry import STAGES
 
     reconstruction = [o for o in overrides if _key(o) not in SAMPLE_KEYS and not _key(o).startswith("hydra")]
@@ -133,6 +135,13 @@ def _report(cfg: Any, choice: SampleChoice, key: Any, folder: Any, rows: Sequenc
              f"{counts['failed']} failed" + (f", {counts['missing']} without a result yet" if counts["missing"] else "") + ".")
     write_report(folder, rows, title, about, config, key.digest)
     print((folder.root / "results.md").read_text())
+    before = prior_rows(rows)
+    if before is not None:  # the same garments before refinement, as experiment=no_refine scores them
+        prior = SimpleNamespace(root=folder.root / PRIOR_FOLDER)
+        write_report(prior, before, f"{title}: the garment prior's garment, before refinement",
+                     about + " The garments of the garment prior, before refinement, in the same runs.",
+                     {**config, "stage": "garment_prior"}, key.digest)
+        _log(f"the garment prior's garments before refinement: {prior.root / 'results.md'}")
     if counts["ok"] == 0:
         reasons = sorted({(r.record or {}).get("error") or r.status for r in rows})
         raise InputError(f"none of the {len(rows)} chosen samples could be scored ({reasons[0]}"

@@ -81,6 +81,19 @@ def collect(folder: Any, refs: Sequence[Any], run_key: str) -> list[Row]:
     return rows
 
 
+def prior_rows(rows: Sequence[Row]) -> list[Row] | None:
+    """The rows as the garment prior's garment scored them (each record's ``prior``: the run without
+    refinement, read from the same reconstructions), or ``None`` when a scored record has none (a run
+    without a garment refiner, or records made before the prior was scored)."""
+    from dataclasses import replace
+
+    scored = [r for r in rows if r.status == "ok"]
+    if not scored or any("prior" not in r.record for r in scored):
+        return None
+    return [replace(r, record={**r.record, "metrics": r.record["prior"]["metrics"],
+                               "seconds": r.record["prior"]["seconds"]}) if r.status == "ok" else r for r in rows]
+
+
 def groups(rows: Sequence[Row]) -> dict[str, list[Row]]:
     """Rows per category (in ``dmap.types.CATEGORIES`` order, others after) and ``all``."""
     from dmap.types import CATEGORIES

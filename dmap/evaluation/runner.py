@@ -50,7 +50,10 @@ def evaluate_sample(pipeline: Any, ref: Any, run_key: str, seed: int = 0, digest
     Returns:
         ``{"name", "category", "index", "source", "sample_sha256", "run_key", "status", "error",
         "metrics", "descriptors", "seconds", "score_seconds"}`` and, for a scored sample,
-        ``torch_threads``; ``status`` is ``ok``, ``unreadable`` or ``failed``.
+        ``torch_threads``; ``status`` is ``ok``, ``unreadable`` or ``failed``. A scored sample whose
+        garment the refiner changed also has ``prior``: ``{"metrics", "seconds"}`` of the garment
+        prior's garment with the estimated body, as ``experiment=no_refine`` would score it, and the
+        seconds of the stages up to the prior (``dmap.evaluation.report.stage_rows``).
 
     Raises:
         ConfigError, ModelFileError: the configuration or its weights cannot run at all.
@@ -72,13 +75,31 @@ def evaluate_sample(pipeline: Any, ref: Any, run_key: str, seed: int = 0, digest
         result = pipeline.run(sample.to_context(seed))
         t1 = time.perf_counter()
         metrics = score(result.garment.mesh, sample, FINE_PIXEL_M, body=result.body)
+        prior = _prior_stage(result, sample, t1 - t0)
         descriptors = describe(sample)
     except (ConfigError, ModelFileError):
         raise
     except Exception as exc:  # one sample's failure is recorded; the run goes on
         return {**record, "status": "failed", "error": _one_line(exc), "seconds": time.perf_counter() - t0}
+    extra = {} if prior is None else {"prior": prior}
     return {**record, "metrics": metrics, "descriptors": descriptors, "seconds": t1 - t0,
-            "score_seconds": time.perf_counter() - t1, "torch_threads": _torch_threads()}
+            "score_seconds": time.perf_counter() - t1, "torch_threads": _torch_threads(), **extra}
+
+
+REFINER_STAGES = ("body_refiner", "garment_refiner")
+"""The stages after the garment prior (``dmap.pipeline.Pipeline.run``)."""
+
+
+def _prior_stage(result: Any, sample: Any, seconds: float) -> dict | None:
+    """The prior's garment scored as the run without refinement scores it (the observations' body, the
+    seconds without the refiners'), or ``None`` when the garment refiner left it as it was."""
+    from dmap.evaluation.scoring import FINE_PIXEL_M, score
+
+    if result.prior is None or result.garment is result.prior.posed:
+        return None
+    refine = sum(float(result.timings.get(stage, 0.0)) for stage in REFINER_STAGES)
+    return {"metrics": score(result.prior.posed.mesh, sample, FINE_PIXEL_M, body=result.observations.body),
+            "seconds": seconds - refine}
 
 
 def _torch_threads() -> int | None:

@@ -32,6 +32,8 @@ STATUSES = ("ok", "unreadable", "failed")
 """A record's ``status``: scored; the sample file could not be read (skipped, not retried while the
 file is unchanged); the reconstruction or the scoring raised (retried by the next run)."""
 
+PRIOR_FOLDER = "prior"
+"""Subfolder with the report of the garment prior's garments when refinement ran (``dmap-evaluate``)."""
 REPORT_FILES = ("results.json", "results.md", "samples.csv")
 """What the report step writes beside ``run.json`` (and the ``plots`` folder)."""
 
@@ -131,9 +133,11 @@ class ResultsFolder:
         return discarded
 
     def discard(self) -> None:
-        """Remove what an evaluation wrote here (records, report, plots, ``run.json``); other files stay."""
+        """Remove what an evaluation wrote here (records, report, plots, the prior's report, ``run.json``);
+        other files stay."""
         shutil.rmtree(self.samples_dir, ignore_errors=True)
         shutil.rmtree(self.root / "plots", ignore_errors=True)
+        shutil.rmtree(self.root / PRIOR_FOLDER, ignore_errors=True)
         for name in (*REPORT_FILES, self.run_file.name):
             (self.root / name).unlink(missing_ok=True)
 

@@ -296,10 +296,7 @@ class RestState:
         dm[:, 0, 1] = np.sum(b * e1, axis=1)
         dm[:, 1, 1] = np.sum(b * e2, axis=1)
         half = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2).reshape(-1)
-        angle_fn = None
-        if rest_angle == "mesh":
-            def angle_fn(edges, edge_faces):
-                return _dihedral_np(verts, mfaces, edges, edge_faces)
+        angle_fn = (lambda edges, edge_faces: _dihedral_np(verts, mfaces, edges, edge_faces)) if rest_angle == "mesh" else None
         return cls._build(dm, mfaces, half, verts.shape[0], material, dtype, angle_fn)
 
     # ------------------------------------------------------------------ helpers
