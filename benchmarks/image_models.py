@@ -16,6 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from dmap.export.bundle import SHIPPED
+
 
 def _time(fn, repeats: int) -> float:
     fn()  # warm-up
@@ -31,7 +33,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--bundle", default="builtin://weights/mapping-v1")
+    p.add_argument("--bundle", default=SHIPPED["image_models"])
     args = p.parse_args()
 
     import numpy as np

@@ -1,9 +1,9 @@
 """Accuracy of the image models (back normals, mapping) per category on a held-out split.
 
 Run ``python examples/image_model_results.py --split test [--back-normals DIR] [--mapping DIR]
-[--steps N] [--out docs/images/image_models_test.json]``. Each held-out drape is seen at its own view with
-ground-truth N_F and body (the paper's synthetic protocol); the mapping model sees the back-normal
-model's N_B and back mask, as in the pipeline. Prints a Markdown table and writes the JSON.
+[--steps N] [--out docs/images/image_models_test.json] [--record-in BUNDLE]``. Each held-out drape
+is seen at its own view with ground-truth N_F and body (the paper's synthetic protocol); the
+mapping model sees the back-normal model's N_B and back mask, as in the pipeline. Prints a Markdown table and writes the JSON.
 Weights default to the shipped bundle; the view cache is built on first use (``dmap-train``'s).
 """
 
@@ -13,6 +13,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from dmap.export.bundle import SHIPPED
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,13 +46,16 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default=str(REPO / "data" / "synth"))
     p.add_argument("--split", default="val")
-    p.add_argument("--back-normals", default="builtin://weights/mapping-v1/back_normals")
-    p.add_argument("--mapping", default="builtin://weights/mapping-v1/mapping")
+    p.add_argument("--back-normals", default=f"{SHIPPED['image_models']}/back_normals")
+    p.add_argument("--mapping", default=f"{SHIPPED['image_models']}/mapping")
     p.add_argument("--cache-root", default=str(REPO / ".cache" / "views"))
     p.add_argument("--steps", type=int, default=None,
                    help="sampler steps of a diffusion model (default: dmap.mapping.settings.SamplingSettings')")
     p.add_argument("--title", default=None)
     p.add_argument("--out", default=None, help="JSON file for the per-view and per-category numbers")
+    p.add_argument("--record-in", default=None, metavar="BUNDLE",
+                   help="write the per-category numbers into BUNDLE/manifest.json's metrics (a bundle "
+                        "records its validation metrics; dmap-train task=image_bundle leaves them empty)")
     args = p.parse_args()
 
     from dmap.mapping import conditions as C
@@ -73,6 +78,24 @@ def main() -> None:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"title": title, "split": args.split, **result}, indent=1))
+    if args.record_in:
+        record_metrics(Path(args.record_in), args.split, result)
+
+
+PROTOCOL = ("each held-out drape at its own view, ground-truth N_F and body; the mapping model sees the "
+            "back-normal model's N_B (examples/image_model_results.py)")
+"""How a bundle's recorded metrics were measured."""
+
+
+def record_metrics(bundle: Path, split: str, result: dict) -> None:
+    """Set ``metrics`` of ``bundle/manifest.json`` to the per-category numbers of ``result`` (rounded)."""
+    path = bundle / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["metrics"] = {"split": split, "protocol": PROTOCOL, "num_views": result["num_views"],
+                           "per_category": {c: {k: round(v, 4) for k, v in row.items() if v is not None}
+                                            for c, row in result["per_category"].items()}}
+    path.write_text(json.dumps(manifest, indent=2))
+    print(f"recorded the {split} metrics in {path}", file=sys.stderr)
 
 
 if __name__ == "__main__":

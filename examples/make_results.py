@@ -24,6 +24,7 @@ from datetime import date
 from pathlib import Path
 
 from dmap.evaluate import markdown_table, summarise
+from dmap.evaluation.store import PRIOR_FOLDER
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -112,6 +113,11 @@ LEARNED_ROWS = [
 """Rows of the paper's synthetic protocol: ground-truth front normals and body, the shipped back-normal
 and mapping networks (the defaults)."""
 
+PRIOR_OF = {LEARNED_ROWS[1][0]: LEARNED_ROWS[0][0]}
+"""Rows read from another row's runs: ``experiment=no_refine`` is the whole method's garment prior
+before refinement, which ``dmap-evaluate`` scores in the same runs (``<output_dir>/prior/``), so
+the prior runs once for both rows (the command shown reproduces the same numbers on its own)."""
+
 WHOLE_SPLIT = {title for title, _ in LEARNED_ROWS[:4]}
 """The main rows (the whole method, the prior alone and the two baselines): always on every garment of
 the split, whatever ``--per-category`` says."""
@@ -120,10 +126,10 @@ DIFFUSION = ["--back-normals", "runs/mapping-diffusion/back_normals", "--mapping
 """The diffusion variants: a local bundle (``docs/mapping.md`` says how it is made; not shipped)."""
 
 IMAGE_MODEL_ROWS = [
-    ("Image models on the validation split: regression (the shipped mapping-v1)", "val", "image_models_val.json", []),
+    ("Image models on the validation split: regression (the shipped mapping-v2)", "val", "image_models_val.json", []),
     # ("Image models on the validation split: diffusion", "val", "image_models_diffusion_val.json", DIFFUSION),
     # comes back when the diffusion variants are trained with the corrected loss (docs/mapping.md)
-    ("Image models on the test split: regression (the shipped mapping-v1, the default)", "test",
+    ("Image models on the test split: regression (the shipped mapping-v2, the default)", "test",
      "image_models_test.json", []),
 ]
 """Accuracy of the back-normal and mapping networks (``examples/image_model_results.py``), one JSON per
@@ -149,7 +155,7 @@ def main() -> None:
     parser.add_argument("--work", default=None, metavar="DIR",
                         help="keep each row's dmap-evaluate output in DIR/<row key>/ and reuse a finished "
                              "one (an interrupted run resumes row by row; the key hashes the row's "
-                             "title, overrides, data, split and sample count)")
+                             "title, overrides, data, split, sample count and the shipped bundles' names)")
     parser.add_argument("--only", action="append", default=[], metavar="TEXT",
                         help="re-evaluate only rows whose title contains TEXT (repeatable); keep the others")
     args = parser.parse_args()
@@ -190,6 +196,11 @@ def main() -> None:
                 table = table[:table.rindex("\n`dmap-evaluate")].rstrip("\n")
             return table + "\n\n" + command(title, overrides) + "\n"
         reason = next((f for f in failures if f), None)
+        if reason is None and title in PRIOR_OF:
+            lacking = [f.parent for f in folders if not (f / "results.json").is_file()]
+            if lacking:
+                reason = (f"{lacking[0]} has no {PRIOR_FOLDER}/ report (its records predate the prior's scores); "
+                          f"evaluate the row {PRIOR_OF[title]!r} again")
         if reason:
             print(f"skipped: {title}: {reason}", file=sys.stderr)
             return f"### {title}\n\nSkipped: `{reason}`\n"
@@ -201,6 +212,13 @@ def main() -> None:
         root = Path(args.work) if args.work else Path(tmp)
         parts, rows = [], []
         for title, overrides in CONFIGS:
+            if title in PRIOR_OF:  # read from the source row's runs, evaluated with it
+                source, source_overrides = next((t, o) for t, o in CONFIGS if t == PRIOR_OF[title])
+                base = [root / row_key(source, source_overrides, args) / c for c in CATEGORIES]
+                rows.append((title, overrides, [f / PRIOR_FOLDER for f in base]))
+                if wanted(title) and not wanted(source):
+                    parts += [(source, source_overrides, c, f) for c, f in zip(CATEGORIES, base)]
+                continue
             folders = [root / row_key(title, overrides, args) / c for c in CATEGORIES]
             rows.append((title, overrides, folders))
             if wanted(title):
@@ -234,7 +252,8 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
     if args.only:
         header += (f"The last run (`--only` {', '.join(repr(t) for t in args.only)}) re-evaluated the rows "
                    "whose titles contain those texts; the other tables are from the run before, "
-                   "with the same bundle and data.\n")
+                   "with the same data and the same shipped bundles where the row uses them (the "
+                   "ground-truth-mapping rows run no image model).\n")
     header += "\n"
     learned = [(t, fs) for t, _, fs in rows if t.startswith("Learned mapping")
                and all((f / "results.json").is_file() for f in fs)]
@@ -356,11 +375,14 @@ def spread_section(rows: list[tuple[str, list[Path]]]) -> str:
 
 
 def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
-    """Folder name of a row's evaluation under ``--work``: what decides its numbers, hashed."""
+    """Folder name of a row's evaluation under ``--work``: what decides its numbers (the shipped
+    bundles by name among them), hashed."""
     import hashlib
 
+    from dmap.export.bundle import SHIPPED
+
     n = 0 if title in WHOLE_SPLIT else args.per_category
-    text = "\n".join([title, *overrides, str(Path(args.data).resolve()), args.split, str(n)])
+    text = "\n".join([title, *overrides, str(Path(args.data).resolve()), args.split, str(n), *SHIPPED.values()])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

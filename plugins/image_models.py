@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 
 from dmap._settings import nested
 from dmap.hookspecs import hookimpl
+from dmap.export.bundle import SHIPPED
 from dmap.mapping.settings import MappingSettings, SamplingSettings
 
-DEFAULT_BUNDLE = "builtin://weights/mapping-v1"
+DEFAULT_BUNDLE = SHIPPED["image_models"]
 
 
 @dataclass

@@ -20,7 +20,7 @@ FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 
 PINNED_EXAMPLE_METRICS = {
     # the main command's result on the shipped example with the shipped weights (image models
-    # mapping-v1 and the UV prior of disp-v4 run by onnxruntime, DISP started from the skinned ISP
+    # mapping-v2 and the UV prior of disp-v4 run by onnxruntime, DISP started from the skinned ISP
     # garment, then the body and garment refiners), measured on the 2-core CPU machine with torch
     # 2.13.0 and onnxruntime 1.32
     "chamfer_cm": 0.9647154388971468,

@@ -174,3 +174,6 @@ def test_make_results_keeps_the_tables_it_does_not_rerun():
     assert script.previous_sections("") == {}
     titles = [title for title, _ in script.CONFIGS]
     assert len(set(titles)) == len(titles)  # --only and the kept tables are keyed by title
+    rows = dict(script.CONFIGS)
+    for derived, source in script.PRIOR_OF.items():  # read from the source's runs before refinement
+        assert rows[derived] == ["experiment=no_refine"] and source in rows and "body_refiner=none" not in rows[source]
