@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import pickle
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -38,15 +37,19 @@ PROTOCOLS = {"ground_truth": ["experiment=ground_truth_mapping", "body_refiner=n
 
 def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, split: str = "val",
                  protocol: str = "ground_truth") -> list[Path]:
-    """Run the prior on the first ``per_category`` garments of each category and pickle the results.
+    """Run the prior on the first ``per_category`` garments of each category and cache the results.
 
     Returns:
-        The pickled files, ``OUT/<category>_<index>.pkl`` (observations, prior garment, seconds).
+        The cached files, ``OUT/<category>_<index>.npz`` (observations, prior garment, seconds;
+        ``dmap.treefile``, no pickle).
     """
+    from dataclasses import replace
+
     from dmap.cli.config import compose
     from dmap.io import load_context
     from dmap.pipeline import Pipeline
     from dmap.train.data import select_samples
+    from dmap.treefile import save_tree, storable
 
     out.mkdir(parents=True, exist_ok=True)
     cfg = compose("reconstruct", PROTOCOLS[protocol])
@@ -58,7 +61,7 @@ def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, spl
         if taken.get(category, 0) >= per_category:
             continue
         taken[category] = taken.get(category, 0) + 1
-        path = out / f"{category}_{index:06d}.pkl"
+        path = out / f"{category}_{index:06d}.npz"
         if path.exists():
             written.append(path)
             continue
@@ -66,9 +69,10 @@ def cache_priors(out: Path, data: str = "data/synth", per_category: int = 3, spl
         ctx = load_context(sample_path)
         start = time.perf_counter()
         result = pipeline.run(ctx)
-        record = {"sample": str(sample_path), "observations": result.observations, "prior": result.prior,
-                  "prior_seconds": time.perf_counter() - start}
-        path.write_bytes(pickle.dumps(record))
+        diagnostics = {k: v for k, v in result.prior.diagnostics.items() if storable(v)}  # not the guidance object
+        record = {"sample": str(sample_path), "observations": result.observations,
+                  "prior": replace(result.prior, diagnostics=diagnostics), "prior_seconds": time.perf_counter() - start}
+        save_tree(path, record)
         print(f"{path.name}: prior in {record['prior_seconds']:.1f} s", flush=True)
         written.append(path)
     return written
@@ -86,11 +90,12 @@ def refine_cached(out: Path, overrides: Sequence[str] = (), name: str = "refine"
     from dmap.physics import drape_quality
     from dmap.refine.garment import pattern_rest_state, refine_garment
     from dmap.refine.settings import GarmentRefinerSettings
+    from dmap.treefile import load_tree
 
     settings = apply_settings(GarmentRefinerSettings(), overrides)
     rows = []
-    for path in sorted(out.glob("*.pkl")):
-        record = pickle.loads(path.read_bytes())
+    for path in sorted(out.glob("*.npz")):
+        record = load_tree(path)
         ctx = load_context(record["sample"])
         start = time.perf_counter()
         refined = refine_garment(record["prior"], record["observations"], settings)
@@ -129,11 +134,12 @@ def refine_body_cached(out: Path, overrides: Sequence[str] = (), name: str = "bo
     from dmap.refine.body import AnnyBody, perturb_body, refine_body
     from dmap.refine.garment import refine_garment
     from dmap.refine.settings import BodyRefineSettings, GarmentRefinerSettings
+    from dmap.treefile import load_tree
 
     settings = apply_settings(BodyRefineSettings(), overrides)
     rows = []
-    for path in sorted(out.glob("*.pkl")):
-        record = pickle.loads(path.read_bytes())
+    for path in sorted(out.glob("*.npz")):
+        record = load_tree(path)
         obs, prior = record["observations"], record["prior"]
         ctx = load_context(record["sample"])
         truth = obs.body
