@@ -1,11 +1,12 @@
 """Two evaluations of the same garments compared garment by garment (the paired figures of docs/results.md).
 
-Run ``python examples/compare_runs.py A B [--tail 5 35]``. ``A`` and ``B`` are ``dmap-evaluate``
+Run ``python examples/compare_runs.py A B [--tail 5 35] [--b-prior]``. ``A`` and ``B`` are ``dmap-evaluate``
 output folders, or folders holding such folders (``examples/make_results.py --work`` keeps one per
 category of a row); every ``results.json`` below them is read. For the garments both scored it
 prints, per category and overall: how many A has a lower CD than B (and a higher IoU fine, when
 both have it, and NC), the median of A's CD over B's, and how many of A's CDs lie beyond each
-``--tail`` value (cm).
+``--tail`` value (cm). ``--b-prior`` compares A with the garment prior's garments of B's runs
+(``A B --b-prior`` with A = B: what refinement changed, garment by garment).
 """
 
 from __future__ import annotations
@@ -17,12 +18,18 @@ import sys
 from pathlib import Path
 
 CATEGORIES = ("skirt", "trousers", "shirt", "open_shirt")
+PRIOR_FOLDER = "prior"
+"""``dmap.evaluation.store.PRIOR_FOLDER``: the garment prior's report inside a run's folder."""
 
 
-def scored(folder: Path) -> dict[tuple[str, int], dict]:
-    """``(category, index) -> metrics`` of every scored sample in the results files below ``folder``."""
+def scored(folder: Path, prior: bool = False) -> dict[tuple[str, int], dict]:
+    """``(category, index) -> metrics`` of every scored sample in the results files below ``folder``:
+    the runs' own reports, or with ``prior`` their ``prior/`` reports (the garment prior's garments
+    before refinement)."""
     out = {}
     for path in sorted(folder.rglob("results.json")):
+        if (PRIOR_FOLDER in path.relative_to(folder).parts[:-1]) != prior:
+            continue
         for s in json.loads(path.read_text())["samples"]:
             out[(s["category"], int(s["index"]))] = s
     if not out:
@@ -35,8 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("a", type=Path)
     p.add_argument("b", type=Path)
     p.add_argument("--tail", type=float, nargs="*", default=[5.0, 35.0])
+    p.add_argument("--b-prior", action="store_true",
+                   help="read B's prior/ reports: the same runs' garments before refinement")
     args = p.parse_args(argv)
-    a, b = scored(args.a), scored(args.b)
+    a, b = scored(args.a), scored(args.b, prior=args.b_prior)
     shared = sorted(set(a) & set(b))
     print(f"{len(shared)} garments scored by both ({len(a)} in A, {len(b)} in B)")
     for cat in (*CATEGORIES, "all"):

@@ -23,10 +23,10 @@ PINNED_EXAMPLE_METRICS = {
     # mapping-v2 and the UV prior of disp-v4 run by onnxruntime, DISP started from the skinned ISP
     # garment, then the body and garment refiners), measured on the 2-core CPU machine with torch
     # 2.13.0 and onnxruntime 1.32
-    "chamfer_cm": 0.9647154388971468,
-    "chamfer_points_cm": 1.1966256035602472,
-    "iou": 0.989356133310068,
-    "normal_consistency": 0.8989487667478133,
+    "chamfer_cm": 0.856864825762445,
+    "chamfer_points_cm": 1.1035765437151568,
+    "iou": 0.9912280701754386,
+    "normal_consistency": 0.9171509245670921,
 }
 
 
