@@ -17,9 +17,9 @@ import statistics
 import sys
 from pathlib import Path
 
+from dmap.evaluation.store import PRIOR_FOLDER
+
 CATEGORIES = ("skirt", "trousers", "shirt", "open_shirt")
-PRIOR_FOLDER = "prior"
-"""``dmap.evaluation.store.PRIOR_FOLDER``: the garment prior's report inside a run's folder."""
 
 
 def scored(folder: Path, prior: bool = False) -> dict[tuple[str, int], dict]:

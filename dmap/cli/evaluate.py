@@ -31,7 +31,6 @@ import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any, Sequence
 
 from dmap.cli.common import fail, quote_override, run_hydra_job
@@ -119,7 +118,7 @@ def _report(cfg: Any, choice: SampleChoice, key: Any, folder: Any, rows: Sequenc
 
     from dmap.errors import InputError
     from dmap.evaluation.report import prior_rows, write_report
-    from dmap.evaluation.store import PRIOR_FOLDER
+    from dmap.evaluation.store import PRIOR_FOLDER, ResultsFolder
     from dmap.registry import STAGES
 
     reconstruction = [o for o in overrides if _key(o) not in SAMPLE_KEYS and not _key(o).startswith("hydra")]
@@ -137,7 +136,7 @@ def _report(cfg: Any, choice: SampleChoice, key: Any, folder: Any, rows: Sequenc
     print((folder.root / "results.md").read_text())
     before = prior_rows(rows)
     if before is not None:  # the same garments before refinement, as experiment=no_refine scores them
-        prior = SimpleNamespace(root=folder.root / PRIOR_FOLDER)
+        prior = ResultsFolder(folder.root / PRIOR_FOLDER)
         write_report(prior, before, f"{title}: the garment prior's garment, before refinement",
                      about + " The garments of the garment prior, before refinement, in the same runs.",
                      {**config, "stage": "garment_prior"}, key.digest)
