@@ -48,6 +48,7 @@ from dmap._settings import Choice, nested
 from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
 from dmap.train import distributed as ddp
 from dmap.train.data import truncate_log
+from dmap.train.lr import learning_rate
 from dmap.diffusion.unet import (CONFIG_FILE, WEIGHTS_FILE, DenoiserModel, UNetConfig,
                                  load_state_dict_checked, save_denoiser)
 
@@ -79,6 +80,10 @@ class TrainConfig:
         weight_decay: AdamW weight decay.
         betas: AdamW betas.
         warmup_steps: Linear learning-rate warm-up.
+        decay_from: First step of a cosine learning-rate decay to ``lr * lr_floor`` at ``steps``
+            (``None``: constant after the warm-up). A constant-rate run is annealed by resuming it
+            with ``decay_from`` at its current step (``dmap.train.lr``).
+        lr_floor: Final learning rate of the decay as a fraction of ``lr``.
         grad_clip: Max gradient norm (``None`` = no clipping).
         ema_decay: EMA decay of the weights (``None`` = no EMA); warmed up as
             ``min(decay, (1 + step) / (10 + step))``.
@@ -98,6 +103,8 @@ class TrainConfig:
     weight_decay: float = 1e-2
     betas: tuple[float, float] = (0.9, 0.999)
     warmup_steps: int = 100
+    decay_from: int | None = None
+    lr_floor: float = 0.05
     grad_clip: float | None = 1.0
     ema_decay: float | None = 0.999
     objective: Objective = Objective.epsilon
@@ -118,6 +125,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: objective {self.objective!r} not in ['epsilon', 'regression']") from None
         if self.steps < 0 or self.batch_size < 1:
             raise ValueError("TrainConfig: steps must be >= 0 and batch_size >= 1")
+        if not 0.0 <= self.lr_floor <= 1.0 or (self.decay_from is not None and self.decay_from < 0):
+            raise ValueError(f"TrainConfig: lr_floor ({self.lr_floor}) must lie in [0, 1] and decay_from "
+                             f"({self.decay_from}) be a step >= 0 or null")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary of these training settings (a task's settings that extend them, such as
@@ -343,7 +353,8 @@ def train_diffusion(
         while step < cfg.steps:
             batch = next(batches)
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-            lr = cfg.lr * min(1.0, (step + 1) / max(cfg.warmup_steps, 1))
+            lr = learning_rate(step, cfg.lr, warmup_steps=cfg.warmup_steps, steps=cfg.steps,
+                               decay_from=cfg.decay_from, floor=cfg.lr_floor)
             for group in optimizer.param_groups:
                 group["lr"] = lr
             loss = _loss(net, batch, cfg, schedule, gen, device, rows)

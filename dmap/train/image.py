@@ -78,7 +78,8 @@ class ImageTrainSettings:
         views: what the view cache renders.
         augmentation: imperfections of the conditions during training.
         network: the UNet.
-        train: optimisation (``dmap.train.diffusion.TrainConfig`` fields).
+        train: optimisation (``dmap.train.diffusion.TrainConfig`` fields; ``decay_from`` starts a
+            cosine decay of the learning rate to ``lr_floor * lr`` at ``steps``, ``dmap.train.lr``).
         init_from: a model folder (``config.json`` + weights, e.g. ``<bundle>/mapping`` of a shipped
             bundle) whose weights start a fresh run (a run with a checkpoint resumes from it instead).
         cache_root: parent folder of view caches.
@@ -94,6 +95,8 @@ class ImageTrainSettings:
     batch_size: int = 8
     lr: float = 1e-3
     warmup_steps: int = 200
+    decay_from: Optional[int] = None
+    lr_floor: float = 0.05
     ema_decay: float = 0.999
     checkpoint_every: int = 100
     log_every: int = 10
@@ -126,7 +129,8 @@ def train_config(s: ImageTrainSettings) -> Any:
     from dmap.train.diffusion import TrainConfig
 
     return TrainConfig(steps=s.steps, batch_size=s.batch_size, lr=s.lr, warmup_steps=s.warmup_steps,
-                       ema_decay=s.ema_decay, checkpoint_every=s.checkpoint_every, log_every=s.log_every,
+                       decay_from=s.decay_from, lr_floor=s.lr_floor, ema_decay=s.ema_decay,
+                       checkpoint_every=s.checkpoint_every, log_every=s.log_every,
                        objective="regression" if s.variant == Variant.regression else "epsilon",
                        seed=s.seed, device=s.device, num_workers=s.num_workers, progress=s.progress)
 

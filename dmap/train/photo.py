@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ import numpy as np
 
 from dmap._settings import settings_dict
 from dmap.errors import ConfigError, InputError
+from dmap.train.lr import learning_rate
 from dmap.train.photo_settings import PhotoBundleSettings, PhotoTrainSettings, WeightsChoice  # noqa: F401
 from dmap.train.photo_settings import validate_photo, validate_photo_bundle  # noqa: F401  (the names scripts import)
 
@@ -76,10 +76,7 @@ def validation_views(cache: str | Path, max_drapes: int | None = None, log: Call
 
 
 def _lr(s: PhotoTrainSettings, step: int) -> float:
-    if step < s.warmup_steps:
-        return s.lr * (step + 1) / s.warmup_steps
-    t = (step - s.warmup_steps) / max(1, s.steps - s.warmup_steps)
-    return s.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+    return learning_rate(step, s.lr, warmup_steps=s.warmup_steps, steps=s.steps, decay_from=s.warmup_steps)
 
 
 def _batch_indices(n: int, batch_size: int, seed: int, step: int) -> np.ndarray:

@@ -409,6 +409,19 @@ class TestTraining:
             train_diffusion(data, tiny_config(cond_channels=3), TrainConfig(steps=1, objective="regression"),
                             tmp_path / "x")
 
+    def test_a_constant_rate_run_is_annealed_by_resuming_it_with_decay_from(self, tmp_path):
+        g = torch.Generator().manual_seed(0)
+        data = [{"x0": torch.randn(2, R, 2 * R, generator=g), "cond": torch.randn(3, R, 2 * R, generator=g),
+                 "loss_mask": torch.ones(1, R, 2 * R)} for _ in range(4)]
+        net = tiny_config(in_channels=0, cond_channels=3, out_channels=2)
+        cfg = dict(batch_size=2, lr=1e-3, warmup_steps=1, objective="regression", ema_decay=None,
+                   log_every=1, checkpoint_every=2, progress=False)
+        train_diffusion(data, net, TrainConfig(steps=2, **cfg), tmp_path)
+        train_diffusion(data, net, TrainConfig(steps=6, decay_from=2, lr_floor=0.1, **cfg), tmp_path)
+        rates = [json.loads(s)["lr"] for s in (tmp_path / "loss.jsonl").read_text().splitlines()]
+        assert rates[:3] == pytest.approx([1e-3, 1e-3, 1e-3])  # steps 1, 2 and the decay's first
+        assert all(a > b for a, b in zip(rates[2:], rates[3:])) and rates[-1] > 1e-4
+
 
 @pytest.mark.parametrize("objective", ["epsilon", "regression"])
 def test_a_loss_mask_never_leaves_a_pixel_out_of_the_noise_loss(objective):
