@@ -13,6 +13,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from tiny_bundle import build_tiny_bundle
 
@@ -177,3 +178,41 @@ def test_make_results_keeps_the_tables_it_does_not_rerun():
     rows = dict(script.CONFIGS)
     for derived, source in script.PRIOR_OF.items():  # read from the source's runs before refinement
         assert rows[derived] == ["experiment=no_refine"] and source in rows and "body_refiner=none" not in rows[source]
+
+
+def test_mapping_error_budget_swaps_in_the_truth_only_where_both_masks_hold():
+    from dmap.types import MappingOutput
+
+    script = _load("examples/mapping_error_budget.py")
+    h = w = 4
+
+    def output(value: float, mask) -> MappingOutput:
+        return MappingOutput(np.full((3, h, w), value, np.float32), np.full((3, h, w), value, np.float32),
+                             np.full((h, w), value, np.float32), np.full((h, w), value, np.float32),
+                             mask.copy(), mask.copy())
+
+    learned_mask = np.zeros((h, w), bool)
+    learned_mask[:, :3] = True
+    true_mask = np.zeros((h, w), bool)
+    true_mask[:, 1:] = True
+
+    class Stage:
+        def __init__(self, out):
+            self.out = out
+
+        def predict(self, normals, body, category, ctx):
+            return self.out
+
+    learned, truth = Stage(output(1.0, learned_mask)), Stage(output(2.0, true_mask))
+    both = learned_mask & true_mask
+    coords = script.MixedMapping(learned, truth, coords=True, depth=False).predict(None, None, "skirt", None)
+    assert (coords.coords_front[:, both] == 2).all() and (coords.coords_front[:, ~both] == 1).all()
+    assert (coords.depth_back == 1).all() and (coords.mask_front == learned_mask).all()
+    depth = script.MixedMapping(learned, truth, coords=False, depth=True).predict(None, None, "skirt", None)
+    assert (depth.depth_back[both] == 2).all() and (depth.depth_back[~both] == 1).all() and (depth.coords_back == 1).all()
+    assert script.MixedMapping(learned, truth, False, False).predict(None, None, "skirt", None) is learned.out
+    rows = [{"category": "skirt", "index": 0, "mode": m, "chamfer_cm": float(i), "chamfer_points_cm": 1.0,
+             "iou": 0.9, "normal_consistency": 0.8} for i, m in enumerate(script.MODES)]
+    table = script.summary(rows)
+    assert table["all"]["true D^g"]["chamfer_cm"] == 2.0 and table["skirt"]["learned"]["n"] == 1
+    assert "| skirt | true C | 1 |" in script.markdown(table)
