@@ -25,6 +25,7 @@ from pathlib import Path
 
 from dmap.evaluate import markdown_table, summarise
 from dmap.evaluation.store import PRIOR_FOLDER
+from dmap.export.bundle import SHIPPED
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -125,11 +126,15 @@ the split, whatever ``--per-category`` says."""
 DIFFUSION = ["--back-normals", "runs/mapping-diffusion/back_normals", "--mapping", "runs/mapping-diffusion/mapping"]
 """The diffusion variants: a local bundle (``docs/mapping.md`` says how it is made; not shipped)."""
 
+IMAGE_BUNDLE = SHIPPED["image_models"].rstrip("/").rsplit("/", 1)[-1]
+"""The shipped image-model bundle's name (``mapping-v3``), for the rows' titles."""
+
 IMAGE_MODEL_ROWS = [
-    ("Image models on the validation split: regression (the shipped mapping-v2)", "val", "image_models_val.json", []),
+    (f"Image models on the validation split: regression (the shipped {IMAGE_BUNDLE})", "val",
+     "image_models_val.json", []),
     # ("Image models on the validation split: diffusion", "val", "image_models_diffusion_val.json", DIFFUSION),
     # comes back when the diffusion variants are trained with the corrected loss (docs/mapping.md)
-    ("Image models on the test split: regression (the shipped mapping-v2, the default)", "test",
+    (f"Image models on the test split: regression (the shipped {IMAGE_BUNDLE}, the default)", "test",
      "image_models_test.json", []),
 ]
 """Accuracy of the back-normal and mapping networks (``examples/image_model_results.py``), one JSON per
@@ -378,8 +383,6 @@ def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
     """Folder name of a row's evaluation under ``--work``: what decides its numbers (the shipped
     bundles by name among them), hashed."""
     import hashlib
-
-    from dmap.export.bundle import SHIPPED
 
     n = 0 if title in WHOLE_SPLIT else args.per_category
     text = "\n".join([title, *overrides, str(Path(args.data).resolve()), args.split, str(n), *SHIPPED.values()])
