@@ -22,6 +22,8 @@ LABELS = {
     "back_normal_mean_deg": "N_B mean (deg)", "back_normal_median_deg": "N_B median (deg)",
     "back_mask_iou": "back mask IoU (%)", "uv_error": "(u, v) error", "side_accuracy": "side acc. (%)",
     "depth_error_cm": "D^g error (cm)",
+    "depth_offset_cm": "D^g offset (cm)",
+    "depth_shape_error_cm": "D^g error less offset (cm)",
 }
 PERCENT = {"back_mask_iou", "side_accuracy"}
 

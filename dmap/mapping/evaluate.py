@@ -11,7 +11,11 @@ Metrics per view, then per category (mean over views):
 * ``back_mask_iou``: IoU of the predicted back garment mask (the mapping's back pixels);
 * ``uv_error``: ``|(u, v) - (u, v)_true|`` in pattern units on true garment pixels (front and back);
 * ``side_accuracy``: fraction of those pixels assigned to the right panel;
-* ``depth_error_cm``: ``|D^g - D^g_true|`` in cm on the same pixels.
+* ``depth_error_cm``: ``|D^g - D^g_true|`` in cm on the same pixels;
+* ``depth_offset_cm``: the part of it that is one offset per view: ``|mean(D^g - D^g_true)|`` of
+  each view (front, back), averaged over the two, in cm;
+* ``depth_shape_error_cm``: what is left, ``|D^g - D^g_true|`` after each view's mean offset is
+  taken away, in cm (the error of the garment's relief, not of where it sits along the view axis).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from dmap.mapping.settings import MappingSettings, SamplingSettings
 from dmap.types import CATEGORIES
 
 METRICS = ("back_normal_mean_deg", "back_normal_median_deg", "back_mask_iou", "uv_error", "side_accuracy",
-           "depth_error_cm")
+           "depth_error_cm", "depth_offset_cm", "depth_shape_error_cm")
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -62,7 +66,7 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser
         project = body_order_projection(cond, mapping.body_gap) if mapping.body_order else None
         pred = C.decode_mapping(run_network(mapping_net, cond, category, mapping.sampling, project),
                                 m_f, mb_pred, ref)
-        uv_err, side_ok, d_err = [], [], []
+        uv_err, side_ok, d_err, offsets, shape_err = [], [], [], [], []
         for k, view_name in enumerate(("front", "back")):
             true_m = view["mask"][k]
             pred_m = m_f if k == 0 else mb_pred
@@ -71,10 +75,17 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser
             uv_err.append(np.linalg.norm(c_pred[:2] - c_true[:2], axis=0)[sel])
             side_ok.append((np.sign(c_pred[2]) == np.sign(c_true[2]))[sel])
             d_true = view["garment_depth"][k] * np.float32(C.DEPTH_SCALE)
-            d_err.append(np.abs(pred[f"depth_{view_name}"] - d_true)[sel] * 100.0)
+            signed = (pred[f"depth_{view_name}"] - d_true)[sel] * 100.0
+            d_err.append(np.abs(signed))
+            if signed.size:
+                offsets.append(abs(float(signed.mean())))
+                shape_err.append(np.abs(signed - signed.mean()))
         out["uv_error"] = float(np.concatenate(uv_err).mean())
         out["side_accuracy"] = float(np.concatenate(side_ok).mean())
         out["depth_error_cm"] = float(np.concatenate(d_err).mean())
+        if offsets:
+            out["depth_offset_cm"] = float(np.mean(offsets))
+            out["depth_shape_error_cm"] = float(np.concatenate(shape_err).mean())
     return out
 
 
