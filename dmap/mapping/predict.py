@@ -119,5 +119,33 @@ def predict_mapping(net: Denoiser, normals: NormalMaps, body: BodyEstimate, cate
     project = body_order_projection(cond, s.body_gap) if s.body_order else None
     pred = run_network(net, cond, category, s.sampling, project)
     out = C.decode_mapping(pred, mf, mb, ref)
+    if s.normal_fusion.enabled:
+        out = _fuse_with_normals(out, normals, body, s)
     return MappingOutput(out["coords_front"], out["coords_back"], out["depth_front"], out["depth_back"],
                          mf.copy(), mb.copy())
+
+
+def _fuse_with_normals(out: dict, normals: NormalMaps, body: BodyEstimate, s: MappingSettings) -> dict:
+    """``out``'s garment depths refined by the normals (``dmap.mapping.depth_fusion``), kept in front
+    of the body as the network's are when ``s.body_order``."""
+    from dmap.mapping.depth_fusion import fuse_depth_with_normals
+
+    if body.camera is None:
+        raise InputError("mapping_model.inference.normal_fusion needs the body estimate's camera (metres per "
+                         "pixel); use a body estimator that gives one, or set normal_fusion.enabled=false")
+    out = dict(out)
+    f = s.normal_fusion
+    views = [("front", normals.front, normals.front_mask, f)]
+    if f.back:
+        views.append(("back", normals.back, normals.back_mask, replace(f, screen=f.back_screen)))
+    for view, n, m, settings in views:
+        d = out[f"depth_{view}"]
+        m = np.asarray(m, bool)
+        size = np.asarray(body.camera.metres_per_pixel(np.where(m, d, 0.0)), np.float64)
+        fused = fuse_depth_with_normals(d, np.asarray(n), m, size, settings)
+        if s.body_order:
+            bd = np.asarray(getattr(body, f"depth_{view}"), np.float32)
+            has_body = np.asarray(getattr(body, f"part_seg_{view}")) > 0
+            fused = np.where(m & has_body, np.minimum(fused, bd - np.float32(s.body_gap)), fused)
+        out[f"depth_{view}"] = fused.astype(np.float32)
+    return out
