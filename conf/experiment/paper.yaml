@@ -8,6 +8,7 @@
 #   no data consistency, no carving, the 64 grid (all off in garment_prior=disp);
 # - the displacement field as a 3 x 256 MLP for 2000 Adam steps at lr 1e-3, then 200 free-vertex
 #   steps at lr 1e-4.
+# - the mapping network's garment depths as they come (no fusion with the normals, which dmap adds);
 # dmap's loss terms and weights stay (docs/refinement.md says where they differ from the code's).
 defaults:
   - override /garment_prior: disp
@@ -19,6 +20,11 @@ garment_prior:
   guidance:
     mode: exact
     rho_schedule: constant
+
+mapping_model:
+  inference:
+    normal_fusion:
+      enabled: false
 
 garment_refiner:
   ndf:

@@ -27,7 +27,9 @@ class NormalFusionSettings:
     """Settings of :func:`fuse_depth_with_normals` (``mapping_model.normal_fusion.*``).
 
     Attributes:
-        enabled: refine the network's garment depths with the normals (off: the paper's D^g).
+        enabled: refine the network's garment depths with the normals (the default: on 12 validation
+            garments it lowers the whole method's CD on 11 and raises NC on all 12, docs/mapping.md);
+            off: the network's D^g as the paper uses it (``experiment=paper`` turns it off).
         screen: weight of the network's depth against the normals' relief, per pixel, at the front
             (smaller: the normals decide over a longer distance, ``1 / sqrt(screen)`` pixels).
         min_nz: pixels whose normal faces the camera less than this (``n_z``) give no slope.
@@ -37,7 +39,7 @@ class NormalFusionSettings:
         back_screen: ``screen`` of the back view (larger: N_B is an estimate, N_F an observation).
     """
 
-    enabled: bool = False
+    enabled: bool = True
     screen: float = 0.02
     min_nz: float = 0.2
     max_jump: float = 0.03
@@ -59,7 +61,7 @@ class MappingSettings:
         body_gap: minimum distance (m) of the garment in front of the body where it is enforced.
         sampling: diffusion sampling settings.
         normal_fusion: refine the garment depths with the normal maps (``dmap.mapping.depth_fusion``;
-            off by default: the paper's D^g).
+            on by default, off in ``experiment=paper``: the paper's D^g).
     """
 
     body_order: bool = True

@@ -66,7 +66,7 @@ def test_empty_mask_and_bad_settings():
     assert MappingSettings(normal_fusion={"enabled": True}).normal_fusion.enabled
 
 
-def test_the_mapping_stage_fuses_only_when_asked(samples):
+def test_the_mapping_stage_fuses_unless_turned_off(samples):
     import torch
 
     from dmap.mapping import conditions as C
@@ -90,8 +90,9 @@ def test_the_mapping_stage_fuses_only_when_asked(samples):
                         part_ids=sample.body_part_ids, part_seg_front=r["body_parts_front"],
                         part_seg_back=r["body_parts_back"], depth_front=r["body_depth_front"],
                         depth_back=r["body_depth_back"], camera=sample.camera)
-    plain = predict_mapping(net, normals, body, sample.category, MappingSettings())
-    fused = predict_mapping(net, normals, body, sample.category, MappingSettings(normal_fusion={"enabled": True}))
+    assert MappingSettings().normal_fusion.enabled  # the default since it measured better
+    plain = predict_mapping(net, normals, body, sample.category, MappingSettings(normal_fusion={"enabled": False}))
+    fused = predict_mapping(net, normals, body, sample.category, MappingSettings())
     front_only = predict_mapping(net, normals, body, sample.category,
                                  MappingSettings(normal_fusion={"enabled": True, "back": False}))
     m = r["garment_mask_front"]
