@@ -105,9 +105,7 @@ LEARNED_ROWS = [
     ("Learned mapping, ablation: free vertices only (experiment=vertex_only, Fig. 8e)", ["experiment=vertex_only"]),
     ("Learned mapping, ablation: front view only, with refinement (experiment=front_normal_only, Fig. 8f)",
      ["experiment=front_normal_only"]),
-    # ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
-    # not measured on the test split yet: the paper's schedule takes about 4 minutes per garment on
-    # these two cores (benchmarks/reconstruct.py), 80 minutes of one core for 20 garments
+    ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
     # ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
     # measured on 3 garments per category only (the notes below); it costs the most and stays behind
 ]
@@ -122,6 +120,21 @@ the prior runs once for both rows (the command shown reproduces the same numbers
 WHOLE_SPLIT = {title for title, _ in LEARNED_ROWS[:4]}
 """The main rows (the whole method, the prior alone and the two baselines): always on every garment of
 the split, whatever ``--per-category`` says."""
+
+FEW_SAMPLES = {"Learned mapping: the paper's choices (experiment=paper)": 2}
+"""Rows too costly for ``--per-category`` garments, with the number per category they run on (at most
+``--per-category``): the paper's schedule takes 4-7 minutes per garment on two cores
+(``benchmarks/reconstruct.py``). They stay out of the shared-garments table (it would shrink to
+their garments) and get their own, beside the whole method on the same garments."""
+
+
+def samples_per_category(title: str, args: argparse.Namespace) -> int:
+    """How many garments per category a row runs on (0: all)."""
+    if title in WHOLE_SPLIT:
+        return 0
+    if title in FEW_SAMPLES:
+        return min(FEW_SAMPLES[title], args.per_category) if args.per_category else FEW_SAMPLES[title]
+    return args.per_category
 
 DIFFUSION = ["--back-normals", "runs/mapping-diffusion/back_normals", "--mapping", "runs/mapping-diffusion/mapping"]
 """The diffusion variants: a local bundle (``docs/mapping.md`` says how it is made; not shipped)."""
@@ -170,7 +183,8 @@ def main() -> None:
     exe = str(Path(sys.executable).parent / "dmap-evaluate")
 
     def command(title: str, overrides: list[str]) -> str:
-        n = f" --per-category {args.per_category}" if args.per_category and title not in WHOLE_SPLIT else ""
+        k = samples_per_category(title, args)
+        n = f" --per-category {k}" if k else ""
         return f"`dmap-evaluate --data DATA --split {args.split}{n}" + (" -- " + " ".join(overrides) if overrides else "") + "`"
 
     def wanted(title: str) -> bool:
@@ -184,8 +198,8 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         cmd = [exe, "--data", args.data, "--split", args.split, "--out", str(folder), "--title", title,
                "--categories", category]
-        if args.per_category and title not in WHOLE_SPLIT:
-            cmd += ["--per-category", str(args.per_category)]
+        if samples_per_category(title, args):
+            cmd += ["--per-category", str(samples_per_category(title, args))]
         env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
         with open(folder / "progress.log", "w") as log:  # one line per sample, to follow a long row
             run = subprocess.run(cmd + ["--", *overrides], stdout=subprocess.DEVNULL, stderr=log, env=env)
@@ -262,7 +276,11 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
     header += "\n"
     learned = [(t, fs) for t, _, fs in rows if t.startswith("Learned mapping")
                and all((f / "results.json").is_file() for f in fs)]
+    few = [(t, fs) for t, fs in learned if t in FEW_SAMPLES]
+    learned = [(t, fs) for t, fs in learned if t not in FEW_SAMPLES]
     shared = shared_garments_section(learned) if len(learned) > 1 else ""
+    for row in few if learned else []:
+        shared += shared_garments_section([learned[0], row], f"Learned mapping: {row[0].split(': ', 1)[1]} beside the whole method")
     shared += spread_section([(t, fs) for t, fs in learned if t in WHOLE_SPLIT])
     images = image_model_sections(args)
     notes = "\n" + old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""  # hand-written, kept
@@ -313,7 +331,8 @@ def merged_samples(folders: list[Path]) -> list:
     return out
 
 
-def shared_garments_section(rows: list[tuple[str, list[Path]]]) -> str:
+def shared_garments_section(rows: list[tuple[str, list[Path]]],
+                            heading: str = "Learned mapping: every row on the garments they share") -> str:
     """The learned-mapping rows compared on the garments every one of them evaluated.
 
     The main rows cover the whole split and the ablations ``--per-category`` garments, so their
@@ -323,17 +342,18 @@ def shared_garments_section(rows: list[tuple[str, list[Path]]]) -> str:
     """
     import statistics
 
-    samples = {title: {(r.category, r.index): r.metrics for r in merged_samples(folders)} for title, folders in rows}
+    samples = {title: {(r.category, r.index): {**r.metrics, "seconds": r.seconds} for r in merged_samples(folders)}
+               for title, folders in rows}
     common = sorted(set.intersection(*(set(s) for s in samples.values())))
     if not common:
         return ""
     first = samples[rows[0][0]]
-    lines = ["\n## Learned mapping: every row on the garments they share\n",
+    lines = [f"\n## {heading}\n",
              f"The {len(common)} garments of the `{len(rows)}` learned-mapping rows above that every row evaluated "
              "(the ablations run on fewer garments than the main rows, so their medians above are over "
              "other garments). Mean (median) over those garments; \"CD wins\": the share of them on which the "
              "row's CD is lower than the first row's.\n",
-             "| row | CD (cm) | CD pts (cm) | IoU (%) | NC | CD wins |", "|---|---|---|---|---|---|"]
+             "| row | CD (cm) | CD pts (cm) | IoU (%) | NC | CD wins | s/sample |", "|---|---|---|---|---|---|---|"]
     for title, _ in rows:
         rs = [samples[title][k] for k in common]
 
@@ -344,7 +364,8 @@ def shared_garments_section(rows: list[tuple[str, list[Path]]]) -> str:
         wins = sum(samples[title][k]["chamfer_cm"] < first[k]["chamfer_cm"] for k in common)
         name = title.split(": ", 1)[1] if ": " in title else title
         lines.append(f"| {name} | {cell('chamfer_cm')} | {cell('chamfer_points_cm')} | {cell('iou', 100, 2)} | "
-                     f"{cell('normal_consistency')} | {'-' if title == rows[0][0] else f'{wins}/{len(common)}'} |")
+                     f"{cell('normal_consistency')} | {'-' if title == rows[0][0] else f'{wins}/{len(common)}'} | "
+                     f"{statistics.median(r['seconds'] for r in rs):.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -384,7 +405,7 @@ def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
     bundles by name among them), hashed."""
     import hashlib
 
-    n = 0 if title in WHOLE_SPLIT else args.per_category
+    n = samples_per_category(title, args)
     text = "\n".join([title, *overrides, str(Path(args.data).resolve()), args.split, str(n), *SHIPPED.values()])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

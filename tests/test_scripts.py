@@ -180,6 +180,37 @@ def test_make_results_keeps_the_tables_it_does_not_rerun():
         assert rows[derived] == ["experiment=no_refine"] and source in rows and "body_refiner=none" not in rows[source]
 
 
+def test_make_results_runs_the_costly_rows_on_fewer_garments_and_pairs_them(tmp_path):
+    import argparse
+    import json
+
+    script = _load("examples/make_results.py")
+    paper = next(t for t in script.FEW_SAMPLES)
+    whole = script.LEARNED_ROWS[0][0]
+    assert paper in dict(script.CONFIGS)
+    args = argparse.Namespace(per_category=5)
+    assert script.samples_per_category(whole, args) == 0
+    assert script.samples_per_category(paper, args) == script.FEW_SAMPLES[paper] <= 5
+    assert script.samples_per_category(script.LEARNED_ROWS[4][0], args) == 5
+    assert script.samples_per_category(paper, argparse.Namespace(per_category=1)) == 1
+
+    def folder(name: str, records: list[tuple[int, float, float]]) -> list:
+        f = tmp_path / name
+        f.mkdir()
+        samples = [{"category": "skirt", "index": i, "seconds": sec, "chamfer_cm": cd, "chamfer_points_cm": cd,
+                    "iou": 0.9, "normal_consistency": 0.8} for i, cd, sec in records]
+        (f / "results.json").write_text(json.dumps({"samples": samples}))
+        return [f]
+
+    table = script.shared_garments_section(
+        [(whole, folder("whole", [(0, 1.0, 10.0), (1, 2.0, 20.0), (2, 3.0, 30.0)])),
+         (paper, folder("paper", [(1, 1.5, 200.0), (2, 4.0, 300.0)]))], "the pair")
+    assert "## the pair" in table and "The 2 garments" in table
+    whole_line, paper_line = [line for line in table.splitlines() if line.startswith("| ") and "CD" not in line]
+    assert "2.500 (2.500)" in whole_line and whole_line.endswith("| - | 25.0 |")  # only the shared garments
+    assert "2.750 (2.750)" in paper_line and paper_line.endswith("| 1/2 | 250.0 |")
+
+
 def test_mapping_error_budget_swaps_in_the_truth_only_where_both_masks_hold():
     from dmap.types import MappingOutput
 
