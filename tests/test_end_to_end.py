@@ -20,13 +20,13 @@ FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 
 PINNED_EXAMPLE_METRICS = {
     # the main command's result on the shipped example with the shipped weights (image models
-    # mapping-v3 and the UV prior of disp-v4 run by onnxruntime, DISP started from the skinned ISP
+    # mapping-v3 and the UV prior of disp-v4 run by onnxruntime, the garment depths fused with the normals, DISP started from the skinned ISP
     # garment, then the body and garment refiners), measured on the 2-core CPU machine with torch
     # 2.13.0 and onnxruntime 1.32
-    "chamfer_cm": 0.8324365725415017,
-    "chamfer_points_cm": 1.0935945882889562,
-    "iou": 0.9873595505617978,
-    "normal_consistency": 0.9190301528297247,
+    "chamfer_cm": 0.7632474894731439,
+    "chamfer_points_cm": 1.0384275901702202,
+    "iou": 0.9884149552395998,
+    "normal_consistency": 0.9300384278393931,
 }
 
 
