@@ -482,7 +482,7 @@ def test_ctrl_c_stops_a_single_worker_dmap_synth(tmp_path, cli_env):
         assert proc.poll() is None, log.read_text()[-2000:]
         time.sleep(4.0)  # past the set-up, into the drape (~25 s a sample here)
         os.killpg(proc.pid, signal.SIGINT)
-        proc.wait(timeout=60)
+        proc.wait(timeout=180)  # 6 s alone; over 60 s once on a 2-core machine busy with two evaluations
         assert proc.returncode == 130 and "dmap: error: interrupted" in log.read_text()
         assert not list((tmp_path / "data").rglob("*.npz"))  # no half-written sample
     finally:
