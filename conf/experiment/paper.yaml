@@ -26,7 +26,11 @@ mapping_model:
     normal_fusion:
       enabled: false
 
+# The authors' code has no divergence guard; at lr 1e-3 Adam's steps on the 3 x 256 field move
+# vertices by 5-9 cm in single iterations (on all 4 skirts and trousers of the first test run),
+# which dmap's default guard (max_step 0.05 m) stops as a divergence. Here only a blow-up stops it.
 garment_refiner:
+  max_step: 0.5
   ndf:
     iterations: 2000
     lr: 0.001
