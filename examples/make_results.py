@@ -297,7 +297,7 @@ def image_model_sections(args: argparse.Namespace) -> str:
              "Each held-out drape at its own view, ground-truth N_F and body; the mapping model sees the "
              "back-normal model's N_B and back mask, as in the pipeline. (u, v) error in pattern units "
              "([-1, 1]^2; a cell of the 64^2 UV map is 0.031). Diffusion variants: 20 DDIM steps "
-             "(`dmap.mapping.settings.SamplingSettings`) with the body-order constraint.\n"]
+             "(`dmap.mapping.settings.SamplingSettings`) with the body-order constraint. D^g is the network's own, before the pipeline fuses it with the normals (`docs/mapping.md`).\n"]
     for title, split, name, options in IMAGE_MODEL_ROWS:
         path = REPO / "docs" / "images" / name
         spelled = " ".join(["python examples/image_model_results.py --split", split, *options,
