@@ -92,6 +92,8 @@ _GROUND_TRUTH_ROWS = [
      ["experiment=disp_from_skinned", "pipeline.uv_cell_rule=linear", *NO_CARVING]),
 ]
 
+PAPER_ROW = "Learned mapping: the paper's choices (experiment=paper)"
+
 LEARNED_ROWS = [
     ("Learned mapping: the whole method, DISP prior then body and garment refinement (the defaults of dmap-reconstruct)",
      []),
@@ -105,7 +107,7 @@ LEARNED_ROWS = [
     ("Learned mapping, ablation: free vertices only (experiment=vertex_only, Fig. 8e)", ["experiment=vertex_only"]),
     ("Learned mapping, ablation: front view only, with refinement (experiment=front_normal_only, Fig. 8f)",
      ["experiment=front_normal_only"]),
-    ("Learned mapping: the paper's choices (experiment=paper)", ["experiment=paper"]),
+    (PAPER_ROW, ["experiment=paper"]),
     # ("Learned mapping: DISP prior, the paper's completion from noise (garment_prior=disp)", ["garment_prior=disp"]),
     # measured on 3 garments per category only (the notes below); it costs the most and stays behind
 ]
@@ -121,10 +123,10 @@ WHOLE_SPLIT = {title for title, _ in LEARNED_ROWS[:4]}
 """The main rows (the whole method, the prior alone and the two baselines): always on every garment of
 the split, whatever ``--per-category`` says."""
 
-FEW_SAMPLES = {"Learned mapping: the paper's choices (experiment=paper)": 2}
+FEW_SAMPLES = {PAPER_ROW: 2}
 """Rows too costly for ``--per-category`` garments, with the number per category they run on (at most
-``--per-category``): the paper's schedule takes 4-7 minutes per garment on two cores
-(``benchmarks/reconstruct.py``). They stay out of the shared-garments table (it would shrink to
+``--per-category``): the paper's schedule takes 3-6 minutes per garment on one core
+(``benchmarks/reconstruct.py``, ``docs/results.md``). They stay out of the shared-garments table (it would shrink to
 their garments) and get their own, beside the whole method on the same garments."""
 
 
@@ -198,8 +200,8 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         cmd = [exe, "--data", args.data, "--split", args.split, "--out", str(folder), "--title", title,
                "--categories", category]
-        if samples_per_category(title, args):
-            cmd += ["--per-category", str(samples_per_category(title, args))]
+        if k := samples_per_category(title, args):
+            cmd += ["--per-category", str(k)]
         env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
         with open(folder / "progress.log", "w") as log:  # one line per sample, to follow a long row
             run = subprocess.run(cmd + ["--", *overrides], stdout=subprocess.DEVNULL, stderr=log, env=env)
