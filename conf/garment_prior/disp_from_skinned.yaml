@@ -4,8 +4,9 @@
 # G_rest (from the latent fit) is skinned to the body estimate, rasterised into the panel mask M,
 # moved smoothly onto U~ where U~ is observed (dmap.geometry.uvmap.blend_observations), noised to
 # strength * T and denoised with the same guidance (SDEdit) plus the free-space term; afterwards the
-# observed cells of U^ are set to U~. G_rest is meshed on a 128 x 128 grid (the default 64 averages
-# away detail that this accurate U^ has). The Eq. (z) hinge has a margin of half a UV cell
+# observed cells of U^ are set to U~. G_rest is meshed on a 96 x 96 grid: the default 64 averages away
+# detail that this accurate U^ has, 128 keeps more of the learned mapping's cell-to-cell noise (lower
+# NC; with the ground-truth mapping 128 measures best, docs/results.md). The Eq. (z) hinge has a margin of half a UV cell
 # (2 / 64 / 2), so the panels reach the outer edge of their observed cells, and silhouette carving
 # then refits the pattern without the fabric that U^ puts in free space (webs between the legs and
 # under the arms; dmap.disp.settings.CarvingConfig: distance). Last, the silhouette cut meshes G_rest
@@ -24,7 +25,7 @@ start:
 keep_observed: true
 guidance:
   silhouette_weight: 2.0
-grid_resolution: 128
+grid_resolution: 96
 latent_fit:
   hinge_margin: 0.0156
 carving:
