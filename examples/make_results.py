@@ -416,12 +416,13 @@ def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
 
 
 def previous_sections(text: str) -> dict[str, str]:
-    """The tables of an existing results file, ``{title: section text}`` (``### title`` to the next)."""
+    """The tables of an existing results file, ``{title: section text}`` (``### title`` to the next
+    heading: a ``## `` section after a row's table is written by this script, not part of the row)."""
     body = text.split(NOTES_HEADING)[0]
     sections = {}
     for chunk in body.split("\n### ")[1:]:
         title = chunk.split("\n", 1)[0].strip()
-        sections[title] = "### " + chunk.rstrip("\n") + "\n"
+        sections[title] = "### " + chunk.split("\n## ", 1)[0].rstrip("\n") + "\n"
     return sections
 
 

@@ -173,6 +173,11 @@ def test_make_results_keeps_the_tables_it_does_not_rerun():
     assert kept["Row A"] == "### Row A\n\n| a |\n\n`cmd a`\n"
     assert kept["Row B"] == "### Row B\n\n| b |\n\n`cmd b`\n"
     assert script.previous_sections("") == {}
+    # the script's own sections after the last row (shared garments, spread, image models) are not
+    # the row's: kept with it they would be written twice
+    generated = text.replace(f"{script.NOTES_HEADING}", "## Shared garments\n\n| s |\n\n### Image models\n\n| i |\n\n"
+                             f"{script.NOTES_HEADING}")
+    assert script.previous_sections(generated)["Row B"] == kept["Row B"]
     titles = [title for title, _ in script.CONFIGS]
     assert len(set(titles)) == len(titles)  # --only and the kept tables are keyed by title
     rows = dict(script.CONFIGS)
