@@ -31,8 +31,10 @@ def resolve_weights(location: str) -> Path:
 
 
 def weights_file(folder: Path) -> Path:
-    """The weights of a model folder: ``model.safetensors`` (a bundle), else ``ema.safetensors``
-    (a training run's ``checkpoint/``)."""
+    """The weights of a model folder: ``model.safetensors`` (a bundle's, or a training run's raw
+    weights in its ``checkpoint/``), else ``ema.safetensors``. A run's EMA weights are what
+    ``dmap-train task=image_bundle`` packs; a ``checkpoint/`` folder given directly samples with the
+    raw weights (early in a run, while the EMA still lags behind them)."""
     model = folder / "model.safetensors"
     return model if model.is_file() or not (folder / "ema.safetensors").is_file() else folder / "ema.safetensors"
 
