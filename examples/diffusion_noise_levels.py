@@ -69,8 +69,9 @@ def main() -> None:
             c = torch.from_numpy(np.ascontiguousarray(cond, np.float32))[None]
             x0 = torch.from_numpy(np.ascontiguousarray(C.back_normal_target(n_b, m_b), np.float32))[None]
             k = torch.tensor([category_index(cat)], dtype=torch.long)
+            regression = torch.from_numpy(run_network(reg, cond, cat))[None]
+            rows.setdefault("regression x_0", []).append(float(((regression - x0) ** 2).mean()))
             with torch.no_grad():
-                rows.setdefault("regression x_0", []).append(float(((reg(None, torch.zeros(1, dtype=torch.long), c, k) - x0) ** 2).mean()))
                 for t in TIMESTEPS:
                     eps = torch.randn(x0.shape, generator=gen)
                     ab = schedule.alpha_bar(t)

@@ -42,9 +42,11 @@ NO_REFINE = ["body_refiner=none", "garment_refiner=none"]
 """``experiment=no_refine`` spelled out, for rows that name another experiment: the prior (or a
 baseline) measured alone."""
 
-# The ground-truth-mapping rows of the skinned start name the 128 rest-mesh grid they were measured and
-# chosen with (the exact U~ of these rows is best followed by the finer grid); the default, 96, was
-# chosen with the learned mapping (docs/results.md).
+GRID_128 = "garment_prior.grid_resolution=128"
+"""The 128 rest-mesh grid, named by the ground-truth-mapping rows that were measured with it (the
+skinned start's were chosen with it, 128 against 64); the default, 96, was chosen with the learned
+mapping (docs/results.md)."""
+
 _GROUND_TRUTH_ROWS = [
     ("Upper bound: every stage from ground truth (checks the evaluation itself)", ["garment_prior=oracle"]),
     ("Completion baseline: nearest-neighbour fill of U~ in the true panel mask, front and back observed",
@@ -72,27 +74,27 @@ _GROUND_TRUTH_ROWS = [
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start.kind=nearest_fill",
       "garment_prior.start.strength=0.3", "garment_prior.keep_observed=true"]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term (experiment=disp_from_skinned), front and back observed",
-     ["experiment=disp_from_skinned", "garment_prior.grid_resolution=128"]),
+     ["experiment=disp_from_skinned", GRID_128]),
     ("DISP prior started from the skinned ISP rest garment, with the free-space term, back half removed",
      ["garment_prior=disp", "experiment=front_normal_only", "garment_prior.start.kind=skinned_rest",
       "garment_prior.start.strength=0.05", "garment_prior.keep_observed=true",
-      "garment_prior.guidance.silhouette_weight=2", "garment_prior.grid_resolution=128"]),
+      "garment_prior.guidance.silhouette_weight=2", GRID_128]),
     ("Without occlusion by the body (garment_prior.free_space_occlusion=false): DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["experiment=disp_from_skinned", "garment_prior.grid_resolution=128", "garment_prior.free_space_occlusion=false"]),
+     ["experiment=disp_from_skinned", GRID_128, "garment_prior.free_space_occlusion=false"]),
     ("Without the silhouette cut (carving and hinge margin only): DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["experiment=disp_from_skinned", "garment_prior.grid_resolution=128", "garment_prior.carving.cut=0"]),
+     ["experiment=disp_from_skinned", GRID_128, "garment_prior.carving.cut=0"]),
     ("Without silhouette carving, cut and hinge margin: DISP prior started from the skinned ISP rest garment, front and back observed",
-     ["experiment=disp_from_skinned", "garment_prior.grid_resolution=128", *NO_CARVING]),
+     ["experiment=disp_from_skinned", GRID_128, *NO_CARVING]),
     ("Rest-mesh grid 64 (the plugin default; disp_from_skinned sets 96, these rows 128), without carving, cut and margin: DISP prior started from the skinned ISP rest garment, front and back observed",
      ["experiment=disp_from_skinned", "garment_prior.grid_resolution=64", *NO_CARVING]),
     ("Rest-mesh grid 128: DISP prior (the paper's completion from noise), front and back observed",
-     ["garment_prior=disp", "garment_prior.grid_resolution=128"]),
+     ["garment_prior=disp", GRID_128]),
     ("U~ cells read by the local-plane rule (pipeline.uv_cell_rule=linear): nearest fill in the true panel mask, front and back observed",
      ["garment_prior=nearest_fill", "pipeline.uv_cell_rule=linear"]),
     ("U~ cells by the local-plane rule: nearest fill in the ISP-fitted pattern, front and back observed",
      ["garment_prior=nearest_fill", "garment_prior.rest_from=isp", "pipeline.uv_cell_rule=linear"]),
     ("U~ cells by the local-plane rule: DISP prior started from the skinned ISP rest garment, with the free-space term, without carving, cut and margin, front and back observed",
-     ["experiment=disp_from_skinned", "garment_prior.grid_resolution=128", "pipeline.uv_cell_rule=linear", *NO_CARVING]),
+     ["experiment=disp_from_skinned", GRID_128, "pipeline.uv_cell_rule=linear", *NO_CARVING]),
 ]
 
 PAPER_ROW = "Learned mapping: the paper's choices (experiment=paper)"

@@ -8,8 +8,8 @@
 # detail that this accurate U^ has, 128 keeps more of the learned mapping's cell-to-cell noise (lower
 # NC; with the ground-truth mapping 128 measured better than 64, docs/results.md). The Eq. (z) hinge
 # has a margin of half a UV cell (2 / 64 / 2), so the panels reach the outer edge of their observed
-# cells, and silhouette carving then refits the pattern without the fabric that U^ puts in free space (webs between the legs and
-# under the arms; dmap.disp.settings.CarvingConfig: distance). Last, the silhouette cut meshes G_rest
+# cells, and silhouette carving then refits the pattern without the fabric that U^ puts in free
+# space (webs between the legs and under the arms; dmap.disp.settings.CarvingConfig: distance). Last, the silhouette cut meshes G_rest
 # again without the fabric that U^ still places more than 3 mm (half a pixel of the synthetic renders)
 # outside the masks, at sub-cell precision (carving.cut). Free space respects occlusion by the body
 # (free_space_occlusion, on by default). The UV prior runs in onnxruntime (its ONNX form exported
