@@ -252,3 +252,26 @@ def test_mapping_error_budget_swaps_in_the_truth_only_where_both_masks_hold():
     table = script.summary(rows)
     assert table["all"]["true D^g"]["chamfer_cm"] == 2.0 and table["skirt"]["learned"]["n"] == 1
     assert "| skirt | true C | 1 |" in script.markdown(table)
+
+
+def test_compare_runs_counts_wins_per_metric_and_prints_both_means(tmp_path, capsys):
+    script = _load("examples/compare_runs.py")
+
+    def run(name: str, cds: list[float], nc: float, prior: bool = False) -> Path:
+        folder = tmp_path / name / ("prior" if prior else "")
+        folder.mkdir(parents=True, exist_ok=True)
+        samples = [{"category": "skirt", "index": i, "chamfer_cm": cd, "chamfer_points_cm": cd + 0.2,
+                    "iou": 0.9, "normal_consistency": nc} for i, cd in enumerate(cds)]
+        (folder / "results.json").write_text(json.dumps({"samples": samples}))
+        return tmp_path / name
+
+    a = run("a", [1.0, 2.0, 3.0], 0.9)
+    run("a", [4.0, 4.0, 4.0], 0.5, prior=True)
+    b = run("b", [2.0, 1.0, 4.0], 0.8)
+    assert script.main([str(a), str(b)]) == 0
+    out = capsys.readouterr().out
+    assert "skirt: CD lower in A 2/3, CD pts lower 2/3, IoU higher 0/3, NC higher 3/3" in out
+    assert "IoU fine" not in out  # neither run has it
+    assert "CD 2.0000 (2.0000) / 2.3333 (2.0000)" in out
+    script.main([str(a), str(b), "--a-prior"])  # A's garments before refinement: worse on every CD
+    assert "CD lower in A 0/3" in capsys.readouterr().out
