@@ -3,8 +3,8 @@
 Run ``python examples/diffusion_noise_levels.py --back-normals runs/back_normals_diff/checkpoint
 [--split val] [--views 3]``. For the first views of every category of the split (each drape at its
 own view, ground-truth conditions) the true N_B target ``x_0`` is noised to ``x_t`` at several
-timesteps; the model's epsilon gives ``x_0`` back (clamped to the target's range [-1, 1]) and its
-mean squared error is printed beside the epsilon error, the regression model's one-pass error and
+timesteps; the model's epsilon gives ``x_0`` back (clamped to the target's range [-1, 1]; an ``x0``
+model, ``dmap.train.diffusion``, gives it directly, and the noise it implies) and its mean squared error is printed beside the epsilon error, the regression model's one-pass error and
 the error of a full DDIM sample (the pipeline's sampler and step count). A low epsilon error with
 a large ``x_0`` error at high t is the signature of an epsilon model that has not learned the
 high-noise end yet: DDIM starts there, so its samples inherit that error (docs/mapping.md, "The
@@ -76,9 +76,12 @@ def main() -> None:
                     eps = torch.randn(x0.shape, generator=gen)
                     ab = schedule.alpha_bar(t)
                     x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * eps
-                    e = net(x_t, t, c, k)
+                    out = net(x_t, t, c, k)
+                    if net.prediction == "x0":  # an x0 model: the noise its x_0 implies
+                        x0_hat, e = out.clamp(-1, 1), schedule.eps_from_x0(x_t, t, out)
+                    else:
+                        e, x0_hat = out, schedule.x0_from_eps(x_t, t, out).clamp(-1, 1)
                     rows.setdefault(f"t={t} epsilon", []).append(float(((e - eps) ** 2).mean()))
-                    x0_hat = schedule.x0_from_eps(x_t, t, e).clamp(-1, 1)
                     rows.setdefault(f"t={t} x_0", []).append(float(((x0_hat - x0) ** 2).mean()))
             sampled = torch.from_numpy(run_network(net, cond, cat))[None]
             rows.setdefault("DDIM sample x_0", []).append(float(((sampled - x0) ** 2).mean()))

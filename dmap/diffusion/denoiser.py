@@ -1,8 +1,8 @@
 """The network a diffusion sampler drives: one protocol, run by torch or by onnxruntime.
 
-A :class:`Denoiser` predicts the noise ``eps_theta(x_t, t, cond, category)`` of a diffusion model, or
-``x_0 = f(cond, category)`` for a regression network (``in_channels == 0``), on ``(B, C, H, W)``
-float tensors. :func:`dmap.diffusion.sampling.sample` and the image-model predictors
+A :class:`Denoiser` predicts the noise ``eps_theta(x_t, t, cond, category)`` of a diffusion model
+(or its ``x_0``, when its optional attribute ``prediction`` is ``"x0"``), or ``x_0 = f(cond, category)``
+for a regression network (``in_channels == 0``), on ``(B, C, H, W)`` float tensors. :func:`dmap.diffusion.sampling.sample` and the image-model predictors
 (:mod:`dmap.mapping.predict`) take any denoiser:
 
 * :class:`TorchDenoiser` wraps a :class:`~dmap.diffusion.unet.DenoiserModel`; autograd flows through
@@ -41,6 +41,10 @@ class Denoiser(Protocol):
             needs it.
         device: where inputs are expected and predictions returned.
         dtype: the floating-point dtype of inputs and predictions.
+
+    An optional attribute ``prediction`` (``"epsilon"`` when absent) says what a diffusion network
+    returns: ``"epsilon"``, the noise, or ``"x0"``, the clean sample; the sampler converts ``x0``
+    into the noise it implies.
     """
 
     in_channels: int
@@ -77,16 +81,19 @@ class TorchDenoiser:
     guidance.
 
     Args:
-        model: the network (its ``config`` is a :class:`~dmap.diffusion.unet.UNetConfig`).
+        model: the network (its ``config`` is a :class:`~dmap.diffusion.unet.UNetConfig`; its
+            ``prediction``, ``"epsilon"`` when it has none, says what it returns).
 
     Attributes:
         model: the wrapped module.
+        prediction: ``"epsilon"`` or ``"x0"`` (see :class:`Denoiser`).
     """
 
     differentiable = True
 
     def __init__(self, model: nn.Module) -> None:
         self.model = model
+        self.prediction = str(getattr(model, "prediction", "epsilon"))
         cfg = model.config
         self.in_channels, self.out_channels = int(cfg.in_channels), int(cfg.out_channels)
         self.cond_channels, self.sample_size = int(cfg.cond_channels), tuple(cfg.sample_size)
@@ -124,6 +131,7 @@ class OnnxDenoiser:
         path: the ``.onnx`` file.
         contract: what the stage feeds and reads (:class:`dmap.onnx.OnnxContract`).
         threads: onnxruntime intra-op threads (0 = its default).
+        prediction: what a diffusion model's output is, ``"epsilon"`` or ``"x0"`` (:class:`Denoiser`).
 
     Raises:
         ModelFileError: a missing or unreadable file, or a model that does not meet ``contract``.
@@ -133,11 +141,12 @@ class OnnxDenoiser:
     device = torch.device("cpu")
     dtype = torch.float32
 
-    def __init__(self, path: str | Path, contract: Any, threads: int = 0) -> None:
+    def __init__(self, path: str | Path, contract: Any, threads: int = 0, prediction: str = "epsilon") -> None:
         from dmap.onnx import load_session
         from dmap.types import CATEGORIES
 
         self.contract = contract
+        self.prediction = prediction
         self.session = load_session(path, contract, threads)
         self.path = Path(path)
         names = {s.name for s in contract.inputs}

@@ -10,7 +10,9 @@ network's ``eps`` *with its graph* and a correction of ``x_{t-1}``:
 where the guidance callback returns ``rho * grad_{x_t} L`` (see :mod:`dmap.diffusion.guidance`).
 
 The network is any :class:`~dmap.diffusion.denoiser.Denoiser` (torch or onnxruntime; a torch
-``DenoiserModel`` is wrapped as :class:`~dmap.diffusion.denoiser.TorchDenoiser`). Guidance that
+``DenoiserModel`` is wrapped as :class:`~dmap.diffusion.denoiser.TorchDenoiser`); one that predicts
+``x_0`` (``prediction == "x0"``) is turned into the noise its ``x_0`` implies,
+``eps = (x_t - sqrt(ab_t) x_0) / sqrt(1 - ab_t)``, so every update rule and guidance sees noise. Guidance that
 differentiates through the network (``requires_model_grad``, the exact mode) needs a differentiable
 one; the Jacobian-free mode runs with any.
 """
@@ -86,7 +88,8 @@ def sample(
     """Draw samples ``x_0`` from ``model`` by reverse diffusion.
 
     Args:
-        model: ``model(x_t, t, cond, category) -> eps``: a :class:`~dmap.diffusion.denoiser.Denoiser`,
+        model: ``model(x_t, t, cond, category) -> eps`` (or ``x_0``, see the module docstring): a
+            :class:`~dmap.diffusion.denoiser.Denoiser`,
             or a :class:`~dmap.diffusion.unet.DenoiserModel` (run as a ``TorchDenoiser``).
         shape: ``(B, C, H, W)`` of the sample; defaults to ``x_T.shape``, or to
             ``(cond.shape[0], model.in_channels, *cond.shape[2:])`` for a conditional model.
@@ -151,10 +154,14 @@ def sample(
         ab0 = schedule.alpha_bar(timesteps[0]).to(device=device, dtype=dtype)
         x = ab0.sqrt() * x_start.to(device=device, dtype=dtype) + (1 - ab0).sqrt() * x
     step_kwargs = {"eta": sampler.eta} if sampler.kind == SamplerKind.ddim else {}
+    predicts_x0 = _predicts_x0(model)
     for t in tqdm(timesteps, disable=not progress, desc=f"{sampler.kind.value} sampling", leave=False):
-        x_t, eps = _eval_model(model, x, t, cond, category, with_grad)
+        x_t, out = _eval_model(model, x, t, cond, category, with_grad)
         if x0_constraint is not None:
-            eps = schedule.eps_from_x0(x_t.detach(), t, x0_constraint(schedule.x0_from_eps(x_t.detach(), t, eps)))
+            x0 = out if predicts_x0 else schedule.x0_from_eps(x_t.detach(), t, out)
+            eps = schedule.eps_from_x0(x_t.detach(), t, x0_constraint(x0))
+        else:
+            eps = schedule.eps_from_x0(x_t, t, out) if predicts_x0 else out
         # diffusers draws the step noise on the generator's device: keep it there and move after.
         out = scheduler.step(eps.detach(), t, x_t.detach(), generator=generator, **step_kwargs)
         x_prev = out.prev_sample
@@ -163,6 +170,13 @@ def sample(
             x_prev = x_prev - guidance(x_t, t, eps, ab)
         x = x_prev.detach()
     return x
+
+
+def _predicts_x0(model: Any) -> bool:
+    prediction = getattr(model, "prediction", "epsilon")
+    if prediction not in ("epsilon", "x0"):
+        raise ConfigError(f"the denoiser's prediction {prediction!r} is neither 'epsilon' nor 'x0'")
+    return prediction == "x0"
 
 
 @torch.no_grad()

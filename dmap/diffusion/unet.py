@@ -31,12 +31,16 @@ __all__ = [
     "save_denoiser",
     "load_denoiser",
     "load_state_dict_checked",
+    "hold_time_embedding",
+    "PREDICTIONS",
     "CONFIG_FILE",
     "WEIGHTS_FILE",
 ]
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
+PREDICTIONS = ("epsilon", "x0")
+"""What a diffusion network's output is: the noise (the paper's DDPM) or the clean sample ``x_0``."""
 
 
 @dataclass
@@ -145,11 +149,21 @@ class DenoiserModel(nn.Module):
 
     Args:
         config: Network settings.
+        prediction: what a diffusion network (``in_channels > 0``) predicts: ``"epsilon"`` (the
+            noise) or ``"x0"`` (the clean sample, the ``x0`` objective of ``dmap.train.diffusion``);
+            a checkpoint stores it as its metadata's ``objective``. Samplers convert ``x0`` into
+            the noise it implies (:func:`dmap.diffusion.sampling.sample`).
+
+    Attributes:
+        prediction: as above.
     """
 
-    def __init__(self, config: UNetConfig) -> None:
+    def __init__(self, config: UNetConfig, prediction: str = "epsilon") -> None:
         super().__init__()
+        if prediction not in PREDICTIONS:
+            raise ValueError(f"DenoiserModel: prediction {prediction!r} not in {list(PREDICTIONS)}")
         self.config = config
+        self.prediction = prediction
         self.unet = build_unet(config)
 
     def forward(
@@ -240,7 +254,7 @@ def save_denoiser(model: DenoiserModel, directory: str | Path,
 INPUT_CONV = "unet.conv_in.weight"
 
 
-def load_state_dict_checked(module: nn.Module, path: str | Path, widen_input: bool = False) -> None:
+def load_state_dict_checked(module: nn.Module, path: str | Path, widen_input: bool = False) -> bool:
     """Load safetensors weights into ``module``, requiring identical names and shapes.
 
     Args:
@@ -250,6 +264,9 @@ def load_state_dict_checked(module: nn.Module, path: str | Path, widen_input: bo
             it on the module's last channels, zeros on the first: the weights of a regression model
             (conditions only) start a diffusion model of the same network (``x_t`` first, then the
             conditions), which then begins by ignoring ``x_t``.
+
+    Returns:
+        Whether the input convolution was widened.
 
     Raises:
         FileNotFoundError: The file does not exist.
@@ -262,12 +279,14 @@ def load_state_dict_checked(module: nn.Module, path: str | Path, widen_input: bo
         raise FileNotFoundError(f"no weights file {path}")
     loaded = load_file(str(path))
     expected = module.state_dict()
+    widened = False
     if widen_input and INPUT_CONV in loaded and INPUT_CONV in expected:
         have, want = loaded[INPUT_CONV], expected[INPUT_CONV]
         if have.ndim == 4 and have.shape[1] < want.shape[1] and have.shape[0] == want.shape[0]:
             wide = torch.zeros(want.shape, dtype=have.dtype)
             wide[:, want.shape[1] - have.shape[1]:] = have
             loaded[INPUT_CONV] = wide
+            widened = True
     missing = sorted(set(expected) - set(loaded))
     unexpected = sorted(set(loaded) - set(expected))
     wrong = [f"{k}: file {tuple(loaded[k].shape)} vs model {tuple(expected[k].shape)}"
@@ -282,6 +301,24 @@ def load_state_dict_checked(module: nn.Module, path: str | Path, widen_input: bo
     if problems:
         raise ValueError(f"{path}: weights do not match the model: {'; '.join(problems)}")
     module.load_state_dict(loaded, strict=True)
+    return widened
+
+
+@torch.no_grad()
+def hold_time_embedding(model: DenoiserModel, t: int = 0) -> None:
+    """Make ``model``'s time embedding the constant it takes at timestep ``t``, in place.
+
+    The first linear layer of the embedding MLP gets zero weights and the bias that gives, for every
+    timestep, the value it had at ``t``; its weights still receive gradients, so training learns the
+    timestep dependence from there. A regression network (always run at ``t = 0``) widened into an
+    ``x0``-predicting diffusion network (:func:`load_state_dict_checked` with ``widen_input``) and
+    held at ``t = 0`` predicts exactly the regression's ``x_0`` at every step, whatever ``x_t``.
+    """
+    unet = model.unet
+    layer = unet.time_embedding.linear_1
+    proj = unet.time_proj(torch.full((1,), t, dtype=torch.long, device=layer.weight.device))
+    layer.bias.copy_(layer(proj.to(layer.weight.dtype))[0])
+    layer.weight.zero_()
 
 
 def load_denoiser(directory: str | Path, map_location: str | torch.device = "cpu",
@@ -294,7 +331,8 @@ def load_denoiser(directory: str | Path, map_location: str | torch.device = "cpu
         weights_file: Name of the weights file inside ``directory`` (e.g. ``ema.safetensors``).
 
     Returns:
-        ``(model, metadata)``; the model is in eval mode.
+        ``(model, metadata)``; the model is in eval mode, its ``prediction`` the metadata's
+        ``objective`` (``"epsilon"`` when absent).
 
     Raises:
         FileNotFoundError: ``config.json`` or the weights file is missing.
@@ -309,6 +347,11 @@ def load_denoiser(directory: str | Path, map_location: str | torch.device = "cpu
         config = UNetConfig.from_dict(payload["unet"])
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{cfg_path}: invalid denoiser config: {exc}") from exc
-    model = DenoiserModel(config)
+    meta = payload.get("metadata", {})
+    prediction = meta.get("objective", "epsilon") if config.in_channels else "epsilon"
+    if prediction not in PREDICTIONS:
+        raise ValueError(f"{cfg_path}: metadata objective {prediction!r} of a diffusion network is not one of "
+                         f"{list(PREDICTIONS)}")
+    model = DenoiserModel(config, prediction=prediction)
     load_state_dict_checked(model, directory / weights_file)
-    return model.to(map_location).eval(), payload.get("metadata", {})
+    return model.to(map_location).eval(), meta

@@ -2,7 +2,7 @@
 
 The graph meets :func:`dmap.mapping.onnx_network.image_model_contract`: a fixed image size (the
 network's ``sample_size``), a free batch, and dmap's metadata (``dmap.stage``, ``dmap.variant``,
-channel names) in the model's ``metadata_props``. :func:`write_onnx` (the TorchScript exporter, opset
+``dmap.prediction`` for a diffusion model, channel names) in the model's ``metadata_props``. :func:`write_onnx` (the TorchScript exporter, opset
 17, atomic write) and :func:`keep_within` (a parity above the tolerance removes the file) serve the
 DISP networks' export too (:mod:`dmap.export.disp`).
 """
@@ -93,7 +93,8 @@ def export_image_network(model: Any, path: str | Path, stage: str, metadata: dic
     """Write ``model`` (a :class:`dmap.diffusion.unet.DenoiserModel`) as an ONNX file.
 
     Args:
-        model: the torch network (regression if ``in_channels == 0``, else diffusion).
+        model: the torch network (regression if ``in_channels == 0``, else diffusion; its
+            ``prediction`` is written as ``dmap.prediction``).
         path: target ``.onnx`` file (written atomically).
         stage: ``back_normal_model`` or ``mapping_model``.
         metadata: extra ``metadata_props`` (stringified as JSON).
@@ -106,6 +107,8 @@ def export_image_network(model: Any, path: str | Path, stage: str, metadata: dic
     wrapper = _Diffusion(model) if cfg.in_channels else _Regression(model)
     props = {"dmap.stage": stage, "dmap.variant": "diffusion" if cfg.in_channels else "regression",
              "dmap.unet": json.dumps(cfg.to_dict()), **{k: json.dumps(v) for k, v in (metadata or {}).items()}}
+    if cfg.in_channels:  # what the output is (the noise or x_0): the sampler needs it
+        props["dmap.prediction"] = str(getattr(model, "prediction", "epsilon"))
     return write_onnx(wrapper, _example_inputs(cfg, 1, 0), path, ("out",), props)
 
 

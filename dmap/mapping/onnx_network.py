@@ -6,7 +6,8 @@ Contract (``docs/onnx.md``), for a stage with ``Cc`` condition channels and ``C`
 * regression model: inputs ``cond`` float32 ``(B, Cc, H, W)``, ``category`` int64 ``(B,)``
   (index into ``dmap.types.CATEGORIES``); output ``out`` float32 ``(B, C, H, W)``, the target;
 * diffusion model: inputs ``x_t`` float32 ``(B, C, H, W)``, ``t`` int64 ``(B,)`` (0..999 of the
-  1000-step linear schedule), ``cond``, ``category``; output ``out``, the predicted noise.
+  1000-step linear schedule), ``cond``, ``category``; output ``out``, the predicted noise, or the
+  predicted ``x_0`` when the model's ``metadata_props`` say ``dmap.prediction = x0``.
 
 ``H`` and ``W`` may be fixed in the graph (they are read from it) or free.
 """
@@ -35,8 +36,8 @@ def image_model_contract(stage: str, cond_channels: int, out_channels: int, diff
 class OnnxImageNetwork(OnnxDenoiser):
     """An image model run by onnxruntime after checking it against its stage's contract.
 
-    A model with an input ``x_t`` is a diffusion model (it predicts the noise), one without a
-    regression model (it predicts the target).
+    A model with an input ``x_t`` is a diffusion model (it predicts the noise, or ``x_0`` when its
+    ``dmap.prediction`` metadata says ``x0``), one without a regression model (it predicts the target).
 
     Args:
         path: the ``.onnx`` file.
@@ -49,15 +50,24 @@ class OnnxImageNetwork(OnnxDenoiser):
     """
 
     def __init__(self, path: str | Path, stage: str, cond_channels: int, out_channels: int, threads: int = 0) -> None:
-        contract = image_model_contract(stage, cond_channels, out_channels, self._has_input(path, "x_t"))
-        super().__init__(path, contract, threads)
+        from dmap.errors import ModelFileError
+
+        inputs, props = self._inspect(path)
+        prediction = props.get("dmap.prediction", "epsilon")
+        if prediction not in ("epsilon", "x0"):
+            raise ModelFileError(f"{stage}: {path} says dmap.prediction={prediction!r}; a diffusion model predicts "
+                                 "'epsilon' (the noise) or 'x0' (the clean sample)")
+        contract = image_model_contract(stage, cond_channels, out_channels, "x_t" in inputs)
+        super().__init__(path, contract, threads, prediction=prediction)
 
     @staticmethod
-    def _has_input(path: str | Path, name: str) -> bool:
+    def _inspect(path: str | Path) -> tuple[set[str], dict[str, str]]:
+        """The graph's input names and its metadata_props (empty for an unreadable file, which
+        ``load_session`` then reports)."""
         try:
             import onnx
 
             model = onnx.load(str(path), load_external_data=False)
         except Exception:
-            return False  # load_session reports an unreadable file
-        return any(i.name == name for i in model.graph.input)
+            return set(), {}
+        return {i.name for i in model.graph.input}, {p.key: p.value for p in model.metadata_props}

@@ -28,6 +28,13 @@ from dmap.types import BodyEstimate, MappingOutput, NormalMaps, category_index
 __all__ = ["check_image_size", "run_network", "predict_back_normals", "body_order_projection", "predict_mapping"]
 
 
+X0_RANGE = 3.0
+"""The range a diffusion image model's ``x_0`` estimate is clipped to at every sampler step. The
+targets lie in [-1, 1] except the encoded garment depth, which reaches 2.4 (48 cm from its
+reference) on 2-3 % of the garment pixels; the schedule's default clip at 1, made for the UV prior's
+normalised maps, would cut those."""
+
+
 def check_image_size(net: Denoiser, shape: tuple[int, int], what: str) -> None:
     """One-line error when the observations are not of the network's size."""
     if None in tuple(net.sample_size):  # a graph with free image dimensions takes any size
@@ -63,14 +70,16 @@ def run_network(net: Denoiser, cond: np.ndarray, category: str,
                 x0 = project(x0)
         return x0[0].detach().cpu().numpy().astype(np.float32)
     from dmap.diffusion.sampling import sample
+    from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
     from dmap.diffusion.settings import SamplerConfig
 
     s = sampling or SamplingSettings()
     gen = torch.Generator().manual_seed(s.seed)
     x_T = torch.randn((1, net.in_channels, *cond.shape[1:]), generator=gen)
-    constraint = None if project is None else (lambda x0: project(x0.clamp(-3, 3)))
-    x = sample(net, sampler=SamplerConfig(kind="ddim", num_steps=s.num_steps, eta=s.eta, timestep_spacing="trailing"),
-               cond=c, category=cat, generator=gen, x_T=x_T, x0_constraint=constraint)
+    constraint = None if project is None else (lambda x0: project(x0.clamp(-X0_RANGE, X0_RANGE)))
+    schedule = NoiseSchedule(ScheduleConfig(clip_sample_range=X0_RANGE))
+    x = sample(net, schedule=schedule, cond=c, category=cat, generator=gen, x_T=x_T, x0_constraint=constraint,
+               sampler=SamplerConfig(kind="ddim", num_steps=s.num_steps, eta=s.eta, timestep_spacing="trailing"))
     return x[0].detach().cpu().numpy().astype(np.float32)
 
 

@@ -4,14 +4,19 @@ Objectives:
 
 * ``"epsilon"``: the DDPM loss ``E ||eps - eps_theta(sqrt(ab_t) x_0 + sqrt(1 - ab_t) eps, cond, t)||^2``
   (paper Sec. 3.2 and the mapping-model loss of Sec. 4.2);
+* ``"x0"``: the same diffusion, the network predicting ``x_0`` instead of the noise,
+  ``E ||x_0 - x_theta(x_t, cond, t)||^2`` (a deviation from the paper's loss, offered beside it; the
+  samplers turn ``x_0`` into the noise it implies). Started from a regression model's weights
+  (``init_weights``) it predicts the regression's ``x_0`` at every timestep from step 0
+  (:func:`dmap.diffusion.unet.hold_time_embedding`) and learns from there to use ``x_t``;
 * ``"regression"``: a single-pass model ``x_0 = f(cond)`` (``UNetConfig.in_channels = 0``), trained by
   MSE on ``x_0``: it converges in far fewer steps and is the first variant for the conditional stages
   (``DESIGN.md`` section 7).
 
 The dataset yields dicts ``{"x0": (C, H, W), "cond": (Cc, H, W) optional, "category": int optional,
 "loss_mask": (1 or C, H, W) optional}``; ``loss_mask`` weights the per-pixel squared error (a
-regression target's pixels of weight 0 are left out; the epsilon objective gives every pixel at
-least weight 1, since the noise of every pixel is needed at sampling time).
+regression target's pixels of weight 0 are left out; the diffusion objectives give every pixel at
+least weight 1, since the sampler feeds every pixel of ``x_t`` back to the network).
 
 Layout of ``out_dir``::
 
@@ -49,7 +54,7 @@ from dmap.diffusion.schedule import NoiseSchedule, ScheduleConfig
 from dmap.train import distributed as ddp
 from dmap.train.data import truncate_log
 from dmap.train.lr import learning_rate
-from dmap.diffusion.unet import (CONFIG_FILE, WEIGHTS_FILE, DenoiserModel, UNetConfig,
+from dmap.diffusion.unet import (CONFIG_FILE, WEIGHTS_FILE, DenoiserModel, UNetConfig, hold_time_embedding,
                                  load_state_dict_checked, save_denoiser)
 
 __all__ = ["Objective", "TrainConfig", "TrainResult", "train_diffusion", "EMA_FILE", "CHECKPOINT_DIR"]
@@ -62,9 +67,10 @@ LOG_FILE = "loss.jsonl"
 
 
 class Objective(Choice):
-    """What the network learns: the noise (a DDPM) or ``x_0`` in one pass (regression)."""
+    """What the network learns: the noise of a DDPM, ``x_0`` of a DDPM, or ``x_0`` in one pass (regression)."""
 
     epsilon = "epsilon"
+    x0 = "x0"
     regression = "regression"
 
 
@@ -87,8 +93,8 @@ class TrainConfig:
         grad_clip: Max gradient norm (``None`` = no clipping).
         ema_decay: EMA decay of the weights (``None`` = no EMA); warmed up as
             ``min(decay, (1 + step) / (10 + step))``.
-        objective: ``"epsilon"`` or ``"regression"``.
-        schedule: Noise schedule (``objective="epsilon"`` only).
+        objective: ``"epsilon"``, ``"x0"`` or ``"regression"`` (module docstring).
+        schedule: Noise schedule (``epsilon`` and ``x0`` only).
         checkpoint_every: Steps between checkpoints (one is always written at the end).
         log_every: Steps between JSONL log lines (mean loss since the last line).
         seed: Seed of initialisation, data order, timesteps and noise.
@@ -122,7 +128,7 @@ class TrainConfig:
         try:
             self.objective = Objective(self.objective)
         except ValueError:
-            raise ValueError(f"TrainConfig: objective {self.objective!r} not in ['epsilon', 'regression']") from None
+            raise ValueError(f"TrainConfig: objective {self.objective!r} not in {[o.value for o in Objective]}") from None
         if self.steps < 0 or self.batch_size < 1:
             raise ValueError("TrainConfig: steps must be >= 0 and batch_size >= 1")
         if not 0.0 <= self.lr_floor <= 1.0 or (self.decay_from is not None and self.decay_from < 0):
@@ -200,13 +206,14 @@ def _loss(model: DenoiserModel, batch: dict[str, torch.Tensor], cfg: TrainConfig
         raise ValueError("train_diffusion: the model has a class embedding but the batch has no 'category'")
     if category is not None:
         category = torch.as_tensor(category).to(device, torch.long)
-    if cfg.objective == "epsilon":
+    diffusion = cfg.objective != Objective.regression
+    if diffusion:
         bsz = x0.shape[0]
         lo, total = rows or (0, bsz)
         t = torch.randint(0, schedule.num_train_timesteps, (total,), generator=gen)[lo:lo + bsz].to(device)
         eps = torch.randn((total, *x0.shape[1:]), generator=gen)[lo:lo + bsz].to(device)
         x_t = schedule.q_sample(x0, t, eps)
-        pred, target = model(x_t, t, cond, category), eps
+        pred, target = model(x_t, t, cond, category), (eps if cfg.objective == Objective.epsilon else x0)
     else:
         pred, target = model(None, torch.zeros(x0.shape[0], dtype=torch.long, device=device),
                              cond, category), x0
@@ -215,10 +222,10 @@ def _loss(model: DenoiserModel, batch: dict[str, torch.Tensor], cfg: TrainConfig
     if weight is None:
         return err.mean()
     weight = weight.to(device, torch.float32).expand_as(err)
-    if cfg.objective == "epsilon":
-        # the noise of every pixel must be learned, also where the target does not matter (a normal
-        # outside the garment): the sampler feeds the whole x_t back to the network, so a pixel
-        # left out of the loss would drift and corrupt the rest. The mask only raises weights.
+    if diffusion:
+        # every pixel must be learned, also where the target does not matter (a normal outside the
+        # garment): the sampler feeds the whole x_t back to the network, so a pixel left out of the
+        # loss would drift and corrupt the rest. The mask only raises weights.
         weight = weight.clamp_min(1.0)
     return (err * weight).sum() / weight.sum().clamp_min(1.0)
 
@@ -276,7 +283,8 @@ def train_diffusion(
         init_weights: a ``.safetensors`` file of the same network whose weights (and EMA) start a
             fresh run (ignored when resuming from a checkpoint); the optimiser starts afresh. The
             weights of a regression model may start a diffusion model (its input convolution is
-            widened with zeros for ``x_t``).
+            widened with zeros for ``x_t``; for the ``x0`` objective the time embedding is also held
+            at its ``t = 0`` value, so the network starts as the regression).
 
     Returns:
         A :class:`TrainResult`.
@@ -291,8 +299,8 @@ def train_diffusion(
     if cfg.objective == "regression" and unet_config.in_channels != 0:
         raise ValueError("train_diffusion: objective='regression' needs UNetConfig.in_channels == 0 "
                          "(the model sees only the conditions)")
-    if cfg.objective == "epsilon" and unet_config.in_channels != unet_config.out_channels:
-        raise ValueError("train_diffusion: objective='epsilon' needs in_channels == out_channels")
+    if cfg.objective != "regression" and unet_config.in_channels != unet_config.out_channels:
+        raise ValueError(f"train_diffusion: objective={cfg.objective.value!r} needs in_channels == out_channels")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ddp.release_others()  # under dmap-train, rank 0 has prepared the run folder by now
@@ -300,11 +308,11 @@ def train_diffusion(
     owned = ddp.init(device=device)
     world = ddp.world()
     torch.manual_seed(cfg.seed)
-    model = DenoiserModel(unet_config).to(device)
+    model = DenoiserModel(unet_config, prediction="x0" if cfg.objective == Objective.x0 else "epsilon").to(device)
     ema = copy.deepcopy(model).requires_grad_(False) if cfg.ema_decay is not None else None
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas),
                                   weight_decay=cfg.weight_decay)
-    schedule = NoiseSchedule(cfg.schedule) if cfg.objective == "epsilon" else None
+    schedule = NoiseSchedule(cfg.schedule) if cfg.objective != "regression" else None
     meta = {"objective": cfg.objective.value, "schedule": cfg.schedule.to_dict(), "train": cfg.to_dict(),
             **(metadata or {})}
 
@@ -331,7 +339,8 @@ def train_diffusion(
         if world.main and log_path.exists():
             log_path.unlink()
         if init_weights is not None:
-            load_state_dict_checked(model, init_weights, widen_input=True)
+            if load_state_dict_checked(model, init_weights, widen_input=True) and cfg.objective == Objective.x0:
+                hold_time_embedding(model, 0)
             if ema is not None:
                 ema.load_state_dict(model.state_dict())
 

@@ -4,7 +4,9 @@ Both models are one network per stage conditioned on the garment category (a cla
 in two variants:
 
 * ``regression``: one forward pass ``x_0 = f(conditions)``, trained by a masked MSE on ``x_0``;
-* ``diffusion``: the paper's conditional DDPM ``eps(x_t, t, conditions)`` with its loss.
+* ``diffusion``: the paper's conditional DDPM ``eps(x_t, t, conditions)`` with its loss, or
+  (``objective=x0``) the same DDPM predicting ``x_0``, which, started from a regression model
+  (``init_from``), samples the regression's output from its first step (``dmap.train.diffusion``).
 
 The data are many rendered views per drape (:mod:`dmap.mapping.views`), cached once before the
 loop and augmented per item (noisy N_F and N_B, a shifted body, ragged masks), so the networks are
@@ -45,6 +47,13 @@ class Variant(Choice):
     diffusion = "diffusion"
 
 
+class DiffusionObjective(Choice):
+    """What the diffusion variant's network predicts: the noise (the paper's loss) or ``x_0``."""
+
+    epsilon = "epsilon"
+    x0 = "x0"
+
+
 CHANNELS = {
     ImageModel.back_normals: (C.BACK_NORMAL_COND_CHANNELS, C.BACK_NORMAL_TARGET_CHANNELS),
     ImageModel.mapping: (C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS),
@@ -75,6 +84,8 @@ class ImageTrainSettings:
     Attributes:
         model: back normals or mapping.
         variant: regression (default) or diffusion.
+        objective: the diffusion variant's loss: ``epsilon`` (the paper's) or ``x0`` (the network
+            predicts ``x_0``; with ``init_from`` a regression model it starts as that model).
         views: what the view cache renders.
         augmentation: imperfections of the conditions during training.
         network: the UNet.
@@ -88,6 +99,7 @@ class ImageTrainSettings:
 
     model: ImageModel = ImageModel.mapping
     variant: Variant = Variant.regression
+    objective: DiffusionObjective = DiffusionObjective.epsilon
     views: ViewCacheSettings = field(default_factory=ViewCacheSettings)
     augmentation: Augmentation = field(default_factory=Augmentation)
     network: NetworkSettings = field(default_factory=NetworkSettings)
@@ -131,7 +143,7 @@ def train_config(s: ImageTrainSettings) -> Any:
     return TrainConfig(steps=s.steps, batch_size=s.batch_size, lr=s.lr, warmup_steps=s.warmup_steps,
                        decay_from=s.decay_from, lr_floor=s.lr_floor, ema_decay=s.ema_decay,
                        checkpoint_every=s.checkpoint_every, log_every=s.log_every,
-                       objective="regression" if s.variant == Variant.regression else "epsilon",
+                       objective="regression" if s.variant == Variant.regression else s.objective.value,
                        seed=s.seed, device=s.device, num_workers=s.num_workers, progress=s.progress)
 
 

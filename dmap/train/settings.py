@@ -299,6 +299,9 @@ def validate(s: TrainSettings) -> None:
         _check(m.steps >= 0 and m.batch_size >= 1, f"{s.task.value}.steps must be >= 0 and batch_size >= 1")
         _check(m.views.views_per_drape >= 1 and m.views.resolution % 8 == 0,
                f"{s.task.value}.views: views_per_drape >= 1 and a resolution divisible by 8")
+        _check(m.variant.value == "diffusion" or m.objective.value == "epsilon",
+               f"{s.task.value}.objective={m.objective.value} is an objective of the diffusion variant; "
+               f"add {s.task.value}.variant=diffusion")
         _check(m.init_from is None or Path(m.init_from).exists() or "://" in m.init_from,
                f"{s.task.value}.init_from={m.init_from} does not exist; name a model folder (config.json + weights)")
         return

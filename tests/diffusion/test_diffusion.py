@@ -423,7 +423,7 @@ class TestTraining:
         assert all(a > b for a, b in zip(rates[2:], rates[3:])) and rates[-1] > 1e-4
 
 
-@pytest.mark.parametrize("objective", ["epsilon", "regression"])
+@pytest.mark.parametrize("objective", ["epsilon", "x0", "regression"])
 def test_a_loss_mask_never_leaves_a_pixel_out_of_the_noise_loss(objective):
     """A regression target's pixels of weight 0 do not count; the epsilon objective learns the noise
     of every pixel (the sampler feeds all of x_t back), so zeros there count with weight 1."""
@@ -438,13 +438,74 @@ def test_a_loss_mask_never_leaves_a_pixel_out_of_the_noise_loss(objective):
     inside = torch.zeros(2, 2, 8, 8)
     inside[..., :4] = 1.0  # the left half matters
     cfg = TrainConfig(objective=objective, steps=1)
-    schedule = NoiseSchedule() if objective == "epsilon" else None
+    schedule = NoiseSchedule() if objective != "regression" else None
     base = {"x0": x0, "cond": cond}
     masked = _loss(model, {**base, "loss_mask": inside}, cfg, schedule, torch.Generator().manual_seed(0), "cpu")
     whole = _loss(model, base, cfg, schedule, torch.Generator().manual_seed(0), "cpu")
-    if objective == "epsilon":
+    if objective != "regression":
         assert torch.isclose(masked, whole)  # weights 0 became 1: every pixel counts
     else:
         with torch.no_grad():
             err = (model(None, torch.zeros(2, dtype=torch.long), cond) - x0).square()
         assert torch.isclose(masked, err[..., :4].mean(), rtol=1e-4) and not torch.isclose(masked, whole)
+
+
+class TestX0Objective:
+    """The x0 objective: the network predicts x_0; started from a regression model it is that model."""
+
+    def _data(self):
+        g = torch.Generator().manual_seed(0)
+        return [{"x0": torch.randn(2, R, 2 * R, generator=g), "cond": torch.randn(3, R, 2 * R, generator=g),
+                 "loss_mask": torch.ones(1, R, 2 * R)} for _ in range(4)]
+
+    def test_loss_targets_x0_and_the_checkpoint_says_so(self, tmp_path):
+        from dmap.train.diffusion import _loss
+
+        data = self._data()
+        net = tiny_config(in_channels=2, out_channels=2, cond_channels=3)
+        model = DenoiserModel(net, prediction="x0")
+        batch = {k: torch.stack([d[k] for d in data[:2]]) for k in ("x0", "cond")}
+        schedule = NoiseSchedule()
+        loss = _loss(model, batch, TrainConfig(objective="x0", steps=1), schedule, torch.Generator().manual_seed(3),
+                     "cpu")
+        g = torch.Generator().manual_seed(3)  # the same draws as _loss
+        t = torch.randint(0, 1000, (2,), generator=g)
+        eps = torch.randn(batch["x0"].shape, generator=g)
+        with torch.no_grad():
+            pred = model(schedule.q_sample(batch["x0"], t, eps), t, batch["cond"])
+        assert torch.isclose(loss, (pred - batch["x0"]).square().mean(), rtol=1e-5)
+        res = train_diffusion(data, net, TrainConfig(steps=2, batch_size=2, objective="x0", progress=False), tmp_path)
+        loaded, meta = load_denoiser(res.checkpoint_dir)
+        assert meta["objective"] == "x0" and loaded.prediction == "x0" and res.model.prediction == "x0"
+
+    def test_started_from_a_regression_model_it_samples_the_regression_output(self, tmp_path):
+        data = self._data()
+        reg = train_diffusion(data, tiny_config(in_channels=0, cond_channels=3, out_channels=2),
+                              TrainConfig(steps=3, batch_size=2, objective="regression", ema_decay=None,
+                                          progress=False), tmp_path / "reg")
+        cfg = dict(batch_size=2, objective="x0", ema_decay=None, progress=False)
+        diff = train_diffusion(data, tiny_config(in_channels=2, cond_channels=3, out_channels=2),
+                               TrainConfig(steps=0, **cfg), tmp_path / "x0",
+                               init_weights=reg.checkpoint_dir / "model.safetensors")
+        cond = data[1]["cond"][None]
+        expected = predict_regression(reg.model, cond)
+        unclipped = NoiseSchedule(ScheduleConfig(clip_sample=False))
+        ddim = SamplerConfig(kind="ddim", num_steps=10, eta=0.0)
+        got = sample(diff.model, schedule=unclipped, cond=cond, sampler=ddim, generator=torch.Generator().manual_seed(0))
+        assert torch.allclose(got, expected, atol=1e-4)
+        # an epsilon network of the same weights does not: the conversion is what makes it exact
+        eps_model = DenoiserModel(diff.model.config)
+        eps_model.load_state_dict(diff.model.state_dict())
+        other = sample(eps_model, schedule=unclipped, cond=cond, sampler=ddim, generator=torch.Generator().manual_seed(0))
+        assert not torch.allclose(other, expected, atol=1e-2)
+        # and training moves it away from the regression (the time embedding learns again)
+        moved = train_diffusion(data, tiny_config(in_channels=2, cond_channels=3, out_channels=2),
+                                TrainConfig(steps=3, lr=1e-2, warmup_steps=1, **cfg), tmp_path / "x0b",
+                                init_weights=reg.checkpoint_dir / "model.safetensors")
+        assert float(moved.model.unet.time_embedding.linear_1.weight.abs().max()) > 0
+
+    def test_a_checkpoint_with_an_unknown_objective_is_refused(self, tmp_path):
+        model = DenoiserModel(tiny_config())
+        save_denoiser(model, tmp_path, metadata={"objective": "v_prediction"})
+        with pytest.raises(ValueError, match="objective 'v_prediction'"):
+            load_denoiser(tmp_path)

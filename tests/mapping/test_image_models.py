@@ -220,6 +220,37 @@ def test_an_onnx_denoiser_drives_the_sampler_with_jacobian_free_guidance_only(tm
     assert "\n" not in str(info.value)
 
 
+def test_an_x0_model_keeps_its_prediction_through_onnx(tmp_path):
+    """An x0-predicting network exported to ONNX says so in its metadata; the ONNX denoiser samples
+    as the torch one does, and a model claiming another prediction is refused in one line."""
+    import onnx
+
+    from dmap.diffusion.denoiser import TorchDenoiser
+    from dmap.export.image import export_image_network
+    from dmap.mapping.onnx_network import OnnxImageNetwork
+    from dmap.mapping.predict import run_network
+    from dmap.mapping.settings import SamplingSettings
+
+    model = _tiny_unet("back_normals", diffusion=True)
+    model.prediction = "x0"
+    path = export_image_network(model, tmp_path / "bn.onnx", "back_normal_model")
+    net = OnnxImageNetwork(path, "back_normal_model", C.BACK_NORMAL_COND_CHANNELS, C.BACK_NORMAL_TARGET_CHANNELS)
+    assert net.prediction == "x0" and TorchDenoiser(model).prediction == "x0"
+    cond = np.random.default_rng(0).normal(size=(C.BACK_NORMAL_COND_CHANNELS, 128, 128)).astype(np.float32)
+    steps = SamplingSettings(num_steps=3)
+    ours = run_network(net, cond, "shirt", steps)
+    assert np.allclose(ours, run_network(TorchDenoiser(model), cond, "shirt", steps), atol=1e-3)
+    model.prediction = "epsilon"  # the same weights read as a noise predictor sample something else
+    assert not np.allclose(ours, run_network(TorchDenoiser(model), cond, "shirt", steps), atol=1e-2)
+    proto = onnx.load(str(path))
+    next(p for p in proto.metadata_props if p.key == "dmap.prediction").value = "velocity"
+    onnx.save(proto, str(tmp_path / "v.onnx"))
+    with pytest.raises(ModelFileError, match="dmap.prediction='velocity'") as info:
+        OnnxImageNetwork(tmp_path / "v.onnx", "back_normal_model", C.BACK_NORMAL_COND_CHANNELS,
+                         C.BACK_NORMAL_TARGET_CHANNELS)
+    assert "\n" not in str(info.value)
+
+
 def test_onnx_models_that_break_the_contract_are_refused(tmp_path):
     from dmap.export.image import export_image_network
     from dmap.mapping.onnx_network import OnnxImageNetwork

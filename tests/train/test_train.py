@@ -246,6 +246,9 @@ def test_bundle_takes_a_part_from_another_bundle(runs, tmp_path, capsys):
     (["task=isp", f"data.root={FIXTURE}", "isp.atlas_jitter=1.5"], "isp.atlas_jitter must be in [0, 1]"),
     (["task=isp", f"data.root={FIXTURE}", "isp.model.rest_anchor=pelvis"], "rest_anchor must be 'none' or 'joint'"),
     (["task=isp", f"data.root={FIXTURE}", "isp.init_from=/nonexistent/isp.safetensors"], "isp.init_from"),
+    (["task=mapping", f"data.root={FIXTURE}", "mapping.objective=x0"], "add mapping.variant=diffusion"),
+    (["task=back_normals", f"data.root={FIXTURE}", "back_normals.variant=diffusion", "back_normals.objective=v"],
+     "back_normals.objective"),
 ])
 def test_bad_override_one_line_writes_nothing(argv, needle, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
