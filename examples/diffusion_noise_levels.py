@@ -4,7 +4,9 @@ Run ``python examples/diffusion_noise_levels.py --back-normals runs/back_normals
 [--split val] [--views 3]``. For the first views of every category of the split (each drape at its
 own view, ground-truth conditions) the true N_B target ``x_0`` is noised to ``x_t`` at several
 timesteps; the model's epsilon gives ``x_0`` back (clamped to the target's range [-1, 1]; an ``x0``
-model, ``dmap.train.diffusion``, gives it directly, and the noise it implies) and its mean squared error is printed beside the epsilon error, the regression model's one-pass error and
+model, ``dmap.train.diffusion``, gives it directly, and the noise it implies) and its mean squared error
+(over the pixels the target defines: the normals inside the back mask, the mask channel everywhere;
+a regression model's normals outside the mask are untrained) is printed beside the epsilon error, the regression model's one-pass error and
 the error of a full DDIM sample (the pipeline's sampler and step count). A low epsilon error with
 a large ``x_0`` error at high t is the signature of an epsilon model that has not learned the
 high-noise end yet: DDIM starts there, so its samples inherit that error (docs/mapping.md, "The
@@ -21,6 +23,11 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 TIMESTEPS = (50, 250, 500, 750, 950, 999)
+
+
+def masked_mse(a, b, weight) -> float:
+    """Mean squared difference of ``a`` and ``b`` under per-pixel ``weight`` (tensors of one shape)."""
+    return float((((a - b) ** 2) * weight).sum() / weight.sum())
 
 
 def main() -> None:
@@ -68,9 +75,11 @@ def main() -> None:
             cond, _ = C.back_normal_conditions(n_f, m_f, parts[0], bd[0], parts[1], bd[1], C.DepthReference(0.0, 0.0))
             c = torch.from_numpy(np.ascontiguousarray(cond, np.float32))[None]
             x0 = torch.from_numpy(np.ascontiguousarray(C.back_normal_target(n_b, m_b), np.float32))[None]
+            w = torch.from_numpy(C.back_normal_loss_mask(m_b))[None]  # the pixels that matter
+
             k = torch.tensor([category_index(cat)], dtype=torch.long)
             regression = torch.from_numpy(run_network(reg, cond, cat))[None]
-            rows.setdefault("regression x_0", []).append(float(((regression - x0) ** 2).mean()))
+            rows.setdefault("regression x_0", []).append(masked_mse(regression, x0, w))
             with torch.no_grad():
                 for t in TIMESTEPS:
                     eps = torch.randn(x0.shape, generator=gen)
@@ -82,11 +91,12 @@ def main() -> None:
                     else:
                         e, x0_hat = out, schedule.x0_from_eps(x_t, t, out).clamp(-1, 1)
                     rows.setdefault(f"t={t} epsilon", []).append(float(((e - eps) ** 2).mean()))
-                    rows.setdefault(f"t={t} x_0", []).append(float(((x0_hat - x0) ** 2).mean()))
+                    rows.setdefault(f"t={t} x_0", []).append(masked_mse(x0_hat, x0, w))
             sampled = torch.from_numpy(run_network(net, cond, cat))[None]
-            rows.setdefault("DDIM sample x_0", []).append(float(((sampled - x0) ** 2).mean()))
+            rows.setdefault("DDIM sample x_0", []).append(masked_mse(sampled, x0, w))
     n = sum(len(v) for v in picked.values())
-    print(f"{args.back_normals} on {n} {args.split} views (mean squared error per pixel and channel)\n")
+    print(f"{args.back_normals} on {n} {args.split} views (mean squared error per pixel and channel; x_0: "
+          "the normals inside M_B and the mask channel everywhere, epsilon: every pixel)\n")
     print("| quantity | MSE |\n| --- | --- |")
     for name, values in rows.items():
         print(f"| {name} | {np.mean(values):.4f} |")
