@@ -1,16 +1,17 @@
 """How well a diffusion back-normal model knows x_0 at each noise level, beside the regression model.
 
 Run ``python examples/diffusion_noise_levels.py --back-normals runs/back_normals_diff/checkpoint
-[--split val] [--views 3]``. For the first views of every category of the split (each drape at its
-own view, ground-truth conditions) the true N_B target ``x_0`` is noised to ``x_t`` at several
-timesteps; the model's epsilon gives ``x_0`` back (clamped to the target's range [-1, 1]; an ``x0``
-model, ``dmap.train.diffusion``, gives it directly, and the noise it implies) and its mean squared error
-(over the pixels the target defines: the normals inside the back mask, the mask channel everywhere;
-a regression model's normals outside the mask are untrained) is printed beside the epsilon error, the regression model's one-pass error and
-the error of a full DDIM sample (the pipeline's sampler and step count). A low epsilon error with
-a large ``x_0`` error at high t is the signature of an epsilon model that has not learned the
-high-noise end yet: DDIM starts there, so its samples inherit that error (docs/mapping.md, "The
-diffusion variants").
+[--split val] [--views 3] [--sample-steps 1 5 20]``. For the first views of every category of the
+split (each drape at its own view, ground-truth conditions) the true N_B target ``x_0`` is noised
+to ``x_t`` at several timesteps; the model's epsilon gives ``x_0`` back (clamped to the target's
+range [-1, 1]; an ``x0`` model, ``dmap.train.diffusion``, gives it directly, and the noise it
+implies). Printed: the mean squared error of that ``x_0`` (over the pixels the target defines: the
+normals inside the back mask, the mask channel everywhere; a regression model's normals outside
+the mask are untrained) beside the epsilon error, the regression model's one-pass error and the
+error of full DDIM samples (the pipeline's sampler, at each of ``--sample-steps``). A low epsilon
+error with a large ``x_0`` error at high t is the signature of an epsilon model that has not
+learned the high-noise end yet: DDIM starts there, so its samples inherit that error
+(docs/mapping.md, "The diffusion variants").
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ def main() -> None:
     p.add_argument("--split", default="val")
     p.add_argument("--views", type=int, default=3, help="views per category")
     p.add_argument("--cache-root", default=".cache/views")
+    p.add_argument("--sample-steps", type=int, nargs="+", default=[20],
+                   help="DDIM step counts of the full samples (default: the pipeline's 20)")
     args = p.parse_args()
 
     import torch
@@ -46,6 +49,7 @@ def main() -> None:
     from dmap.mapping import conditions as C
     from dmap.mapping.checkpoint import load_image_network
     from dmap.mapping.predict import run_network
+    from dmap.mapping.settings import SamplingSettings
     from dmap.mapping.views import ViewDataset
     from dmap.train.image import ImageTrainSettings, prepare_views
     from dmap.types import CATEGORIES, category_index
@@ -92,8 +96,9 @@ def main() -> None:
                         e, x0_hat = out, schedule.x0_from_eps(x_t, t, out).clamp(-1, 1)
                     rows.setdefault(f"t={t} epsilon", []).append(float(((e - eps) ** 2).mean()))
                     rows.setdefault(f"t={t} x_0", []).append(masked_mse(x0_hat, x0, w))
-            sampled = torch.from_numpy(run_network(net, cond, cat))[None]
-            rows.setdefault("DDIM sample x_0", []).append(masked_mse(sampled, x0, w))
+            for steps in args.sample_steps:
+                sampled = torch.from_numpy(run_network(net, cond, cat, SamplingSettings(num_steps=steps)))[None]
+                rows.setdefault(f"DDIM sample x_0, {steps} steps", []).append(masked_mse(sampled, x0, w))
     n = sum(len(v) for v in picked.values())
     print(f"{args.back_normals} on {n} {args.split} views (mean squared error per pixel and channel; x_0: "
           "the normals inside M_B and the mask channel everywhere, epsilon: every pixel)\n")

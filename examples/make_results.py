@@ -144,7 +144,9 @@ def samples_per_category(title: str, args: argparse.Namespace) -> int:
     return args.per_category
 
 DIFFUSION = ["--back-normals", "runs/mapping-diffusion/back_normals", "--mapping", "runs/mapping-diffusion/mapping"]
-"""The diffusion variants: a local bundle (``docs/mapping.md`` says how it is made; not shipped)."""
+"""The diffusion variants (the x0 objective): a local bundle (``docs/mapping.md`` says how it is made;
+not shipped, so a clone without it keeps the rows' JSON files as they are)."""
+DIFFUSION_TITLE = "diffusion (x0 objective, runs/mapping-diffusion, not shipped)"
 
 IMAGE_BUNDLE = SHIPPED["image_models"].rstrip("/").rsplit("/", 1)[-1]
 """The shipped image-model bundle's name (``mapping-v3``), for the rows' titles."""
@@ -152,10 +154,10 @@ IMAGE_BUNDLE = SHIPPED["image_models"].rstrip("/").rsplit("/", 1)[-1]
 IMAGE_MODEL_ROWS = [
     (f"Image models on the validation split: regression (the shipped {IMAGE_BUNDLE})", "val",
      "image_models_val.json", []),
-    # ("Image models on the validation split: diffusion", "val", "image_models_diffusion_val.json", DIFFUSION),
-    # comes back when the diffusion variants are trained with the corrected loss (docs/mapping.md)
+    (f"Image models on the validation split: {DIFFUSION_TITLE}", "val", "image_models_diffusion_val.json", DIFFUSION),
     (f"Image models on the test split: regression (the shipped {IMAGE_BUNDLE}, the default)", "test",
      "image_models_test.json", []),
+    (f"Image models on the test split: {DIFFUSION_TITLE}", "test", "image_models_diffusion_test.json", DIFFUSION),
 ]
 """Accuracy of the back-normal and mapping networks (``examples/image_model_results.py``), one JSON per
 row in ``docs/images/``: ``(title, split, file, options)``. The variants are compared on the
