@@ -1,8 +1,9 @@
 """The network a diffusion sampler drives: one protocol, run by torch or by onnxruntime.
 
 A :class:`Denoiser` predicts the noise ``eps_theta(x_t, t, cond, category)`` of a diffusion model
-(or its ``x_0``, when its optional attribute ``prediction`` is ``"x0"``), or ``x_0 = f(cond, category)``
-for a regression network (``in_channels == 0``), on ``(B, C, H, W)`` float tensors. :func:`dmap.diffusion.sampling.sample` and the image-model predictors
+(or its ``x_0``, when its optional attribute ``prediction`` is ``"x0"``), or ``x_0 = f(cond,
+category)`` for a regression network (``in_channels == 0``), on ``(B, C, H, W)`` float tensors.
+:func:`dmap.diffusion.sampling.sample` and the image-model predictors
 (:mod:`dmap.mapping.predict`) take any denoiser:
 
 * :class:`TorchDenoiser` wraps a :class:`~dmap.diffusion.unet.DenoiserModel`; autograd flows through

@@ -12,9 +12,9 @@ where the guidance callback returns ``rho * grad_{x_t} L`` (see :mod:`dmap.diffu
 The network is any :class:`~dmap.diffusion.denoiser.Denoiser` (torch or onnxruntime; a torch
 ``DenoiserModel`` is wrapped as :class:`~dmap.diffusion.denoiser.TorchDenoiser`); one that predicts
 ``x_0`` (``prediction == "x0"``) is turned into the noise its ``x_0`` implies,
-``eps = (x_t - sqrt(ab_t) x_0) / sqrt(1 - ab_t)``, so every update rule and guidance sees noise. Guidance that
-differentiates through the network (``requires_model_grad``, the exact mode) needs a differentiable
-one; the Jacobian-free mode runs with any.
+``eps = (x_t - sqrt(ab_t) x_0) / sqrt(1 - ab_t)``, so every update rule and guidance sees noise.
+Guidance that differentiates through the network (``requires_model_grad``, the exact mode) needs a
+differentiable one; the Jacobian-free mode runs with any.
 """
 
 from __future__ import annotations

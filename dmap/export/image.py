@@ -2,9 +2,10 @@
 
 The graph meets :func:`dmap.mapping.onnx_network.image_model_contract`: a fixed image size (the
 network's ``sample_size``), a free batch, and dmap's metadata (``dmap.stage``, ``dmap.variant``,
-``dmap.prediction`` for a diffusion model, channel names) in the model's ``metadata_props``. :func:`write_onnx` (the TorchScript exporter, opset
-17, atomic write) and :func:`keep_within` (a parity above the tolerance removes the file) serve the
-DISP networks' export too (:mod:`dmap.export.disp`).
+``dmap.prediction`` for a diffusion model, channel names) in the model's ``metadata_props``.
+:func:`write_onnx` (the TorchScript exporter, opset 17, atomic write) and :func:`keep_within` (a
+parity above the tolerance removes the file) serve the DISP networks' export too
+(:mod:`dmap.export.disp`).
 """
 
 from __future__ import annotations
