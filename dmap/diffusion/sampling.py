@@ -173,8 +173,10 @@ def sample(
 
 
 def _predicts_x0(model: Any) -> bool:
+    from dmap.diffusion.unet import PREDICTIONS
+
     prediction = getattr(model, "prediction", "epsilon")
-    if prediction not in ("epsilon", "x0"):
+    if prediction not in PREDICTIONS:
         raise ConfigError(f"the denoiser's prediction {prediction!r} is neither 'epsilon' nor 'x0'")
     return prediction == "x0"
 

@@ -50,11 +50,12 @@ class OnnxImageNetwork(OnnxDenoiser):
     """
 
     def __init__(self, path: str | Path, stage: str, cond_channels: int, out_channels: int, threads: int = 0) -> None:
+        from dmap.diffusion.unet import PREDICTIONS
         from dmap.errors import ModelFileError
 
         inputs, props = self._inspect(path)
         prediction = props.get("dmap.prediction", "epsilon")
-        if prediction not in ("epsilon", "x0"):
+        if prediction not in PREDICTIONS:
             raise ModelFileError(f"{stage}: {path} says dmap.prediction={prediction!r}; a diffusion model predicts "
                                  "'epsilon' (the noise) or 'x0' (the clean sample)")
         contract = image_model_contract(stage, cond_channels, out_channels, "x_t" in inputs)
