@@ -30,9 +30,9 @@ __all__ = ["check_image_size", "run_network", "predict_back_normals", "body_orde
 
 X0_RANGE = 3.0
 """The range a diffusion image model's ``x_0`` estimate is clipped to at every sampler step. The
-targets lie in [-1, 1] except the encoded garment depth, which reaches 2.4 (48 cm from its
-reference) on 2-3 % of the garment pixels; the schedule's default clip at 1, made for the UV prior's
-normalised maps, would cut those."""
+targets lie in [-1, 1] except the encoded garment depth, which passes 1 wherever the garment lies
+more than 20 cm (``DEPTH_SCALE``) from its reference; the schedule's default clip at 1, made for the
+UV prior's normalised maps, would cut those."""
 
 
 def check_image_size(net: Denoiser, shape: tuple[int, int], what: str) -> None:
