@@ -32,9 +32,11 @@ def masked_mse(a, b, weight) -> float:
 
 
 def main() -> None:
+    from dmap.export.bundle import SHIPPED
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--back-normals", required=True, help="a diffusion back-normal model folder")
-    p.add_argument("--regression", default="builtin://weights/mapping-v3/back_normals")
+    p.add_argument("--regression", default=f"{SHIPPED['image_models']}/back_normals")
     p.add_argument("--data", default=str(REPO / "data" / "synth"))
     p.add_argument("--split", default="val")
     p.add_argument("--views", type=int, default=3, help="views per category")
