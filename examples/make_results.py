@@ -149,7 +149,7 @@ not shipped, so a clone without it keeps the rows' JSON files as they are)."""
 DIFFUSION_TITLE = "diffusion (x0 objective, runs/mapping-diffusion, not shipped)"
 
 IMAGE_BUNDLE = SHIPPED["image_models"].rstrip("/").rsplit("/", 1)[-1]
-"""The shipped image-model bundle's name (``mapping-v4``), for the rows' titles."""
+"""The shipped image-model bundle's name (``mapping-v5``), for the rows' titles."""
 
 IMAGE_MODEL_ROWS = [
     (f"Image models on the validation split: regression (the shipped {IMAGE_BUNDLE})", "val",

@@ -8,7 +8,7 @@ Usage::
     dmap-train task=back_normals data.root=data/synth back_normals.steps=6000   # N_B (Sec. 4.1)
     dmap-train task=mapping data.root=data/synth mapping.variant=diffusion      # C, D^g (Sec. 4.2)
     dmap-train task=image_bundle image_bundle.back_normals_run=runs/back_normals \
-        image_bundle.mapping_run=runs/mapping image_bundle.name=mapping-v4
+        image_bundle.mapping_run=runs/mapping image_bundle.name=mapping-v5
     dmap-train task=photo data.root=data/synth out_dir=runs/photo                # photo network (issue 21)
     dmap-train task=photo_bundle data.root=data/synth photo_bundle.run=runs/photo photo_bundle.name=photo-v1
 

@@ -39,7 +39,7 @@ class ExportSettings:
     tolerance: float = 1e-4
 
 
-SHIPPED = {"image_models": "builtin://weights/mapping-v4", "disp": "builtin://weights/disp-v4"}
+SHIPPED = {"image_models": "builtin://weights/mapping-v5", "disp": "builtin://weights/disp-v4"}
 """What ``dmap-export`` exports when it is given no bundle."""
 
 

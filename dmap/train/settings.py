@@ -285,7 +285,7 @@ def validate(s: TrainSettings) -> None:
         _check(b.back_normals_run is not None or b.mapping_run is not None,
                "task=image_bundle needs image_bundle.back_normals_run=<run folder> and/or image_bundle.mapping_run=<run folder>")
         _check(bool(b.name) and "/" not in b.name and not b.name.startswith("."),
-               f"image_bundle.name {b.name!r} must be a plain folder name, e.g. mapping-v4")
+               f"image_bundle.name {b.name!r} must be a plain folder name, e.g. mapping-v5")
         return
     if s.task == Task.photo:
         validate_photo(s.photo)
