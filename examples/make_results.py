@@ -222,7 +222,7 @@ def main() -> None:
             table = kept[title].rstrip("\n")
             if table.endswith("`") and "\n`dmap-evaluate" in table:  # the command as the row is spelled today
                 table = table[:table.rindex("\n`dmap-evaluate")].rstrip("\n")
-            return table + "\n\n" + command(title, overrides) + "\n"
+            return mark_kept(table, title, folders) + "\n\n" + command(title, overrides) + "\n"
         reason = next((f for f in failures if f), None)
         if reason is None and title in PRIOR_OF:
             lacking = [f.parent for f in folders if not (f / "results.json").is_file()]
@@ -280,8 +280,9 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
     if args.only:
         header += (f"The last run (`--only` {', '.join(repr(t) for t in args.only)}) re-evaluated the rows "
                    "whose titles contain those texts; the other tables are from the run before, "
-                   "with the same data and the same shipped bundles where the row uses them (the "
-                   "ground-truth-mapping rows run no image model).\n")
+                   "with the same data; a learned-mapping table that this run's shipped bundles did "
+                   "not measure says so under it (the ground-truth-mapping rows run no image "
+                   "model).\n")
     header += "\n"
     learned = [(t, fs) for t, _, fs in rows if t.startswith("Learned mapping")
                and all((f / "results.json").is_file() for f in fs)]
@@ -417,6 +418,21 @@ def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
     n = samples_per_category(title, args)
     text = "\n".join([title, *overrides, str(Path(args.data).resolve()), args.split, str(n), *SHIPPED.values()])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+KEPT_NOTE = ("Kept from the previous version of this file, not measured with the shipped image models of "
+             "this run; `--only` with its title measures it again.")
+"""The line under a learned-mapping table that a run copied without having its evaluation."""
+
+
+def mark_kept(table: str, title: str, folders: list[Path]) -> str:
+    """A copied table, with :data:`KEPT_NOTE` when it is a learned-mapping row whose folders under this
+    run's key (which names the shipped bundles) hold no results: its numbers are another bundle's.
+    The ground-truth-mapping rows run no image model and are copied as they are."""
+    table = table.replace("\n\n" + KEPT_NOTE, "")
+    if title.startswith("Learned mapping") and not all((f / "results.json").is_file() for f in folders):
+        table += "\n\n" + KEPT_NOTE
+    return table
 
 
 def previous_sections(text: str) -> dict[str, str]:

@@ -185,6 +185,19 @@ def test_make_results_keeps_the_tables_it_does_not_rerun():
         assert rows[derived] == ["experiment=no_refine"] and source in rows and "body_refiner=none" not in rows[source]
 
 
+def test_make_results_marks_a_kept_learned_table_that_this_run_did_not_measure(tmp_path):
+    script = _load("examples/make_results.py")
+    table = "### Learned mapping: row\n\n| a |"
+    missing = [tmp_path / "skirt"]
+    marked = script.mark_kept(table, "Learned mapping: row", missing)
+    assert marked.endswith(script.KEPT_NOTE)
+    assert script.mark_kept(marked, "Learned mapping: row", missing) == marked  # once, however often kept
+    missing[0].mkdir()
+    (missing[0] / "results.json").write_text("{}")
+    assert script.mark_kept(marked, "Learned mapping: row", missing) == table  # measured: the note goes
+    assert script.mark_kept("### GT row\n\n| g |", "GT row", [tmp_path / "none"]) == "### GT row\n\n| g |"
+
+
 def test_make_results_runs_the_costly_rows_on_fewer_garments_and_pairs_them(tmp_path):
     import argparse
     import json
