@@ -83,7 +83,7 @@ def test_mesh_quality_study(bundle, tmp_path):
                            "--categories", "skirt", "shirt", "--json", str(out), "--",
                            "garment_prior=disp", f"garment_prior.weights={bundle}", "garment_prior.latent_fit.iterations=8",
                            "garment_prior.grid_resolution=24", "garment_prior.sampler.num_steps=2", "garment_prior.threads=1",
-                           f"pipeline.uv_resolution={R}"])
+                           f"pipeline.uv_resolution={R}", "body_refiner=none", "garment_refiner=none"])
     assert json.loads(out.read_text())["split"] == "all"
     assert set(summary["per_category"]) == {"skirt", "shirt"}
     for row in summary["samples"]:
