@@ -285,7 +285,7 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
                    "model).\n")
     header += "\n"
     learned = [(t, fs) for t, _, fs in rows if t.startswith("Learned mapping")
-               and all((f / "results.json").is_file() for f in fs)]
+               and measured(fs)]
     few = [(t, fs) for t, fs in learned if t in FEW_SAMPLES]
     learned = [(t, fs) for t, fs in learned if t not in FEW_SAMPLES]
     shared = shared_garments_section(learned) if len(learned) > 1 else ""
@@ -420,6 +420,11 @@ def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def measured(folders: list[Path]) -> bool:
+    """Whether every category folder of a row holds its evaluation (``results.json``)."""
+    return all((f / "results.json").is_file() for f in folders)
+
+
 KEPT_NOTE = ("Kept from the previous version of this file, not measured with the shipped image models of "
              "this run; `--only` with its title measures it again.")
 """The line under a learned-mapping table that a run copied without having its evaluation."""
@@ -430,7 +435,7 @@ def mark_kept(table: str, title: str, folders: list[Path]) -> str:
     run's key (which names the shipped bundles) hold no results: its numbers are another bundle's.
     The ground-truth-mapping rows run no image model and are copied as they are."""
     table = table.replace("\n\n" + KEPT_NOTE, "")
-    if title.startswith("Learned mapping") and not all((f / "results.json").is_file() for f in folders):
+    if title.startswith("Learned mapping") and not measured(folders):
         table += "\n\n" + KEPT_NOTE
     return table
 
