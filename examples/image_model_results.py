@@ -1,7 +1,7 @@
 """Accuracy of the image models (back normals, mapping) per category on a held-out split.
 
 Run ``python examples/image_model_results.py --split test [--back-normals DIR] [--mapping DIR]
-[--steps N] [--out docs/images/image_models_test.json] [--record-in BUNDLE]``. Each held-out drape
+[--steps N] [--no-mirror] [--out docs/images/image_models_test.json] [--record-in BUNDLE]``. Each held-out drape
 is seen at its own view with ground-truth N_F and body (the paper's synthetic protocol); the
 mapping model sees the back-normal model's N_B and back mask, as in the pipeline. Prints a Markdown table and writes the JSON.
 Weights default to the shipped bundle; the view cache is built on first use (``dmap-train``'s).
@@ -53,6 +53,9 @@ def main() -> None:
     p.add_argument("--cache-root", default=str(REPO / ".cache" / "views"))
     p.add_argument("--steps", type=int, default=None,
                    help="sampler steps of a diffusion model (default: dmap.mapping.settings.SamplingSettings')")
+    p.add_argument("--no-mirror", action="store_true",
+                   help="run each model once, without the average with the mirrored scene (the pipeline's "
+                        "default; experiment=paper turns it off)")
     p.add_argument("--title", default=None)
     p.add_argument("--out", default=None, help="JSON file for the per-view and per-category numbers")
     p.add_argument("--record-in", default=None, metavar="BUNDLE",
@@ -74,14 +77,16 @@ def main() -> None:
                               C.BACK_NORMAL_TARGET_CHANNELS)
     mapping = load_image_network(args.mapping, "mapping_model", C.MAPPING_COND_CHANNELS, C.MAPPING_TARGET_CHANNELS)
     sampling = SamplingSettings() if args.steps is None else SamplingSettings(num_steps=args.steps)
-    result = evaluate_views(data, back, mapping, MappingSettings(sampling=sampling), sampling)
+    mirror = not args.no_mirror
+    result = evaluate_views(data, back, mapping, MappingSettings(sampling=sampling, mirror_average=mirror), sampling,
+                            mirror_average=mirror)
     title = args.title or f"Image models on the {args.split} split ({args.back_normals}, {args.mapping})"
     print(table(result, title))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"title": title, "split": args.split, **result}, indent=1))
     if args.record_in:
-        record_metrics(Path(args.record_in), args.split, result)
+        record_metrics(Path(args.record_in), args.split, result, mirror)
 
 
 PROTOCOL = ("each held-out drape at its own view, ground-truth N_F and body; the mapping model sees the "
@@ -89,11 +94,13 @@ PROTOCOL = ("each held-out drape at its own view, ground-truth N_F and body; the
 """How a bundle's recorded metrics were measured."""
 
 
-def record_metrics(bundle: Path, split: str, result: dict) -> None:
+def record_metrics(bundle: Path, split: str, result: dict, mirror: bool = True) -> None:
     """Set ``metrics`` of ``bundle/manifest.json`` to the per-category numbers of ``result`` (rounded)."""
     path = bundle / "manifest.json"
     manifest = json.loads(path.read_text())
-    manifest["metrics"] = {"split": split, "protocol": PROTOCOL, "num_views": result["num_views"],
+    how = ("; each model averaged with its prediction of the mirrored scene" if mirror else
+           "; each model run once (--no-mirror)")
+    manifest["metrics"] = {"split": split, "protocol": PROTOCOL + how, "num_views": result["num_views"],
                            "per_category": {c: {k: round(v, 4) for k, v in row.items() if v is not None}
                                             for c, row in result["per_category"].items()}}
     path.write_text(json.dumps(manifest, indent=2))

@@ -154,6 +154,8 @@ IMAGE_BUNDLE = SHIPPED["image_models"].rstrip("/").rsplit("/", 1)[-1]
 IMAGE_MODEL_ROWS = [
     (f"Image models on the validation split: regression (the shipped {IMAGE_BUNDLE})", "val",
      "image_models_val.json", []),
+    (f"Image models on the validation split: regression, one pass (the shipped {IMAGE_BUNDLE} without the "
+     "mirror average)", "val", "image_models_val_one_pass.json", ["--no-mirror"]),
     (f"Image models on the validation split: {DIFFUSION_TITLE}", "val", "image_models_diffusion_val.json", DIFFUSION),
     (f"Image models on the test split: regression (the shipped {IMAGE_BUNDLE}, the default)", "test",
      "image_models_test.json", []),
@@ -202,11 +204,14 @@ def main() -> None:
     def evaluate_part(part: tuple[str, list[str], str, Path]) -> str | None:
         """One category of one row into ``folder`` (reused when finished); the failure reason or None."""
         title, overrides, category, folder = part
-        if (folder / "results.json").is_file():
+        stale = (folder / "results.json").is_file()
+        if stale and stored_key(folder) == keys[title]:
             return None
         folder.mkdir(parents=True, exist_ok=True)
         cmd = [exe, "--data", args.data, "--split", args.split, "--out", str(folder), "--title", title,
                "--categories", category]
+        if stale:  # another configuration's results (a changed default): discarded, evaluated again
+            overrides = [*overrides, "overwrite=true"]
         if k := samples_per_category(title, args):
             cmd += ["--per-category", str(k)]
         env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
@@ -222,7 +227,7 @@ def main() -> None:
             table = kept[title].rstrip("\n")
             if table.endswith("`") and "\n`dmap-evaluate" in table:  # the command as the row is spelled today
                 table = table[:table.rindex("\n`dmap-evaluate")].rstrip("\n")
-            return mark_kept(table, title, folders) + "\n\n" + command(title, overrides) + "\n"
+            return mark_kept(table, title, folders, keys[title]) + "\n\n" + command(title, overrides) + "\n"
         reason = next((f for f in failures if f), None)
         if reason is None and title in PRIOR_OF:
             lacking = [f.parent for f in folders if not (f / "results.json").is_file()]
@@ -239,6 +244,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.work) if args.work else Path(tmp)
         parts, rows = [], []
+        keys = {title: current_key(overrides, args) for title, overrides in CONFIGS}  # Hydra: not in threads
+        keys.update({title: keys[source] for title, source in PRIOR_OF.items()})
         for title, overrides in CONFIGS:
             if title in PRIOR_OF:  # read from the source row's runs, evaluated with it
                 source, source_overrides = next((t, o) for t, o in CONFIGS if t == PRIOR_OF[title])
@@ -285,7 +292,7 @@ shirt 0.85 / 94.02 / 0.89, open shirt 1.19 / 92.48 / 0.82 (CD cm / IoU % / NC).
                    "model).\n")
     header += "\n"
     learned = [(t, fs) for t, _, fs in rows if t.startswith("Learned mapping")
-               and measured(fs)]
+               and measured(fs, keys[t])]
     few = [(t, fs) for t, fs in learned if t in FEW_SAMPLES]
     learned = [(t, fs) for t, fs in learned if t not in FEW_SAMPLES]
     shared = shared_garments_section(learned) if len(learned) > 1 else ""
@@ -307,7 +314,10 @@ def image_model_sections(args: argparse.Namespace) -> str:
              "Each held-out drape at its own view, ground-truth N_F and body; the mapping model sees the "
              "back-normal model's N_B and back mask, as in the pipeline. (u, v) error in pattern units "
              "([-1, 1]^2; a cell of the 64^2 UV map is 0.031). Diffusion variants: 20 DDIM steps "
-             "(`dmap.mapping.settings.SamplingSettings`) with the body-order constraint. D^g is the network's own, before the pipeline fuses it with the normals (`docs/mapping.md`).\n"]
+             "(`dmap.mapping.settings.SamplingSettings`) with the body-order constraint. D^g is the network's own, before the pipeline fuses it with the normals (`docs/mapping.md`). "
+             "Each model's prediction is averaged with its prediction of the scene mirrored left to right, "
+             "as the pipeline runs it (`mirror_average`, `dmap.mapping.predict`), except in the rows that "
+             "say one pass (`--no-mirror`, as `experiment=paper` runs them).\n"]
     for title, split, name, options in IMAGE_MODEL_ROWS:
         path = REPO / "docs" / "images" / name
         spelled = " ".join(["python examples/image_model_results.py --split", split, *options,
@@ -420,22 +430,47 @@ def row_key(title: str, overrides: list[str], args: argparse.Namespace) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def measured(folders: list[Path]) -> bool:
-    """Whether every category folder of a row holds its evaluation (``results.json``)."""
-    return all((f / "results.json").is_file() for f in folders)
+def current_key(overrides: list[str], args: argparse.Namespace) -> str:
+    """The run key (``dmap.evaluation.runkey``) that ``dmap-evaluate`` gives a row's configuration
+    today: the composed settings, weights by content. :func:`row_key` names the folder by the row's
+    overrides and the shipped bundles; a changed default (a preset, a stage's setting) changes this
+    key, not the folder's name."""
+    from dmap.cli.config import compose
+    from dmap.evaluation.runkey import run_key
+
+    return run_key(compose("evaluate", [f"data={args.data}", *overrides])).digest
 
 
-KEPT_NOTE = ("Kept from the previous version of this file, not measured with the shipped image models of "
-             "this run; `--only` with its title measures it again.")
+def stored_key(folder: Path) -> str | None:
+    """The run key of the results in a category folder (``results.json``)."""
+    try:
+        return json.loads((folder / "results.json").read_text()).get("run_key")
+    except (OSError, ValueError):
+        return None
+
+
+def measured(folders: list[Path], key: str | None = None) -> bool:
+    """Whether every category folder of a row holds its evaluation (``results.json``), under the run
+    key ``key`` where one is given (the evaluation of the row's configuration as it is today)."""
+    return all((f / "results.json").is_file() and (key is None or stored_key(f) == key) for f in folders)
+
+
+KEPT_NOTE = ("Kept from the previous version of this file, not measured with the shipped image models and "
+             "the defaults of this run; `--only` with its title measures it again.")
 """The line under a learned-mapping table that a run copied without having its evaluation."""
+_OLD_KEPT_NOTES = ("Kept from the previous version of this file, not measured with the shipped image models of "
+                   "this run; `--only` with its title measures it again.",)
+"""Earlier wordings of :data:`KEPT_NOTE`, taken away like it."""
 
 
-def mark_kept(table: str, title: str, folders: list[Path]) -> str:
+def mark_kept(table: str, title: str, folders: list[Path], key: str | None = None) -> str:
     """A copied table, with :data:`KEPT_NOTE` when it is a learned-mapping row whose folders under this
-    run's key (which names the shipped bundles) hold no results: its numbers are another bundle's.
-    The ground-truth-mapping rows run no image model and are copied as they are."""
-    table = table.replace("\n\n" + KEPT_NOTE, "")
-    if title.startswith("Learned mapping") and not measured(folders):
+    run's key (which names the shipped bundles) hold no results of the row's configuration today
+    (run key ``key``): its numbers are another bundle's or another default's. The
+    ground-truth-mapping rows run no image model and are copied as they are."""
+    for note in (KEPT_NOTE, *_OLD_KEPT_NOTES):
+        table = table.replace("\n\n" + note, "")
+    if title.startswith("Learned mapping") and not measured(folders, key):
         table += "\n\n" + KEPT_NOTE
     return table
 

@@ -25,12 +25,15 @@ class BackNormalTorchConfig:
     Attributes:
         weights: checkpoint folder of the network (``<bundle>/back_normals``), an asset URI or a path.
         sampling: DDIM settings when the network is a diffusion model.
+        mirror_average: average N_B with that of the scene mirrored left to right
+            (``dmap.mapping.predict``; off in ``experiment=paper``).
         threads: ``torch.set_num_threads`` (0 keeps torch's default).
     """
 
     name: str = "torch"
     weights: str = DEFAULT_BUNDLE + "/back_normals"
     sampling: SamplingSettings = field(default_factory=SamplingSettings)
+    mirror_average: bool = True
     threads: int = 0
 
     def __post_init__(self) -> None:
@@ -60,7 +63,7 @@ class MappingTorchConfig:
 class BackNormalOnnxConfig(BackNormalTorchConfig):
     """Back normals from an ONNX model that meets the back-normal contract (docs/onnx.md).
 
-    Attributes (besides the torch option's ``weights``, ``sampling``, ``threads``):
+    Attributes (besides the torch option's ``weights``, ``sampling``, ``mirror_average``, ``threads``):
         model_path: the ``.onnx`` file (an asset URI or a path); empty: the torch network ``weights``
             exported to ONNX on first use (into ``~/.cache/dmap/onnx``, checked for parity). A
             diffusion model (inputs ``x_t`` and ``t``) is sampled with ``sampling``; ``threads`` are
@@ -112,11 +115,12 @@ class BackNormalModel:
         args = ("back_normal_model", C.BACK_NORMAL_COND_CHANNELS, C.BACK_NORMAL_TARGET_CHANNELS, cfg.threads)
         self.net = _onnx(cfg, *args) if cfg.name == "onnx" else _load(cfg.weights, *args)
         self.sampling = cfg.sampling
+        self.mirror_average = cfg.mirror_average
 
     def predict(self, normals, body, category, ctx):
         from dmap.mapping.predict import predict_back_normals
 
-        return predict_back_normals(self.net, normals, body, category, self.sampling)
+        return predict_back_normals(self.net, normals, body, category, self.sampling, self.mirror_average)
 
 
 class MappingModel:

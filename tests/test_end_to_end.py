@@ -20,13 +20,13 @@ FIXTURE = Path(__file__).resolve().parent / "fixtures" / "synth"
 
 PINNED_EXAMPLE_METRICS = {
     # the main command's result on the shipped example with the shipped weights (image models
-    # mapping-v5 and the UV prior of disp-v4 run by onnxruntime, the garment depths fused with the
-    # normals, DISP started from the skinned ISP garment and meshed on the 96 grid, then the body and
+    # mapping-v5 and the UV prior of disp-v4 run by onnxruntime, each image model averaged with its
+    # prediction of the mirrored scene, the garment depths fused with the normals, DISP started from the skinned ISP garment and meshed on the 96 grid, then the body and
     # garment refiners), measured on the 2-core CPU machine with torch 2.13.0 and onnxruntime 1.32
-    "chamfer_cm": 0.7868964373619742,
-    "chamfer_points_cm": 1.0685579467443556,
-    "iou": 0.9954313828852575,
-    "normal_consistency": 0.9327514040026756,
+    "chamfer_cm": 0.7392313088896905,
+    "chamfer_points_cm": 1.0296970503368281,
+    "iou": 0.994730370630599,
+    "normal_consistency": 0.9276258006958924,
 }
 
 

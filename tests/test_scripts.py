@@ -196,6 +196,25 @@ def test_make_results_marks_a_kept_learned_table_that_this_run_did_not_measure(t
     (missing[0] / "results.json").write_text("{}")
     assert script.mark_kept(marked, "Learned mapping: row", missing) == table  # measured: the note goes
     assert script.mark_kept("### GT row\n\n| g |", "GT row", [tmp_path / "none"]) == "### GT row\n\n| g |"
+    (missing[0] / "results.json").write_text('{"run_key": "old"}')  # measured, but by another default
+    assert script.mark_kept(marked, "Learned mapping: row", missing, "new") == marked
+    assert script.mark_kept(marked, "Learned mapping: row", missing, "old") == table
+    earlier = table + "\n\n" + script._OLD_KEPT_NOTES[0]
+    assert script.mark_kept(earlier, "Learned mapping: row", missing, "new") == marked  # one note, today's wording
+
+
+def test_make_results_keys_a_row_by_its_composed_settings(tmp_path):
+    """A changed default changes a row's run key (so a finished folder of the old default is run
+    again), where the folder name, which hashes the overrides and the bundles, stays."""
+    import argparse
+
+    script = _load("examples/make_results.py")
+    args = argparse.Namespace(data=str(tmp_path))
+    learned = script.current_key(["experiment=no_refine"], args)
+    assert learned == script.current_key(["experiment=no_refine"], args)
+    assert learned != script.current_key(["experiment=no_refine", "mapping_model.inference.mirror_average=false"], args)
+    oracle = ["back_normal_model=oracle", "mapping_model=oracle"]
+    assert script.current_key(oracle, args) != learned
 
 
 def test_make_results_runs_the_costly_rows_on_fewer_garments_and_pairs_them(tmp_path):

@@ -8,7 +8,8 @@
 #   no data consistency, no carving, the 64 grid (all off in garment_prior=disp);
 # - the displacement field as a 3 x 256 MLP for 2000 Adam steps at lr 1e-3, then 200 free-vertex
 #   steps at lr 1e-4.
-# - the mapping network's garment depths as they come (no fusion with the normals, which dmap adds);
+# - the mapping network's garment depths as they come (no fusion with the normals, which dmap adds)
+#   and both image models run once (no averaging with the mirrored scene, which dmap adds);
 # dmap's loss terms and weights stay (docs/refinement.md says where they differ from the code's).
 defaults:
   - override /garment_prior: disp
@@ -21,8 +22,12 @@ garment_prior:
     mode: exact
     rho_schedule: constant
 
+back_normal_model:
+  mirror_average: false
+
 mapping_model:
   inference:
+    mirror_average: false
     normal_fusion:
       enabled: false
 

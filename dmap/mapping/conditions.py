@@ -160,6 +160,50 @@ def mapping_target(coords_front: np.ndarray, depth_front: np.ndarray, mask_front
     return np.concatenate(out).astype(np.float32)
 
 
+MIRROR_NEGATED = frozenset({"nf_x", "nb_x", "u_f", "u_b"})
+"""Channels whose sign flips when the scene is mirrored left to right (the plane ``X = cx``): the
+normals' x components, and ``u``, which grows with world +x on panels symmetric about ``u = 0``
+(docs/conventions.md; the synthetic world's patterns are)."""
+
+
+def _part_mirror() -> np.ndarray:
+    from dmap.body import PART_NAMES
+
+    table = np.arange(len(PART_NAMES) + 1)
+    for k, name in enumerate(PART_NAMES):
+        for a, b in (("_left", "_right"), ("_right", "_left")):
+            if name.endswith(a):
+                table[k + 1] = PART_NAMES.index(name[: -len(a)] + b) + 1
+    return table
+
+
+PART_MIRROR = _part_mirror()
+"""``PART_MIRROR[id]``: the part id of the mirrored body (left and right swapped, 0 kept)."""
+
+
+def mirror_channels(a: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """Conditions or an output of an image model as they are for the scene mirrored left to right.
+
+    The image is flipped along its width (the back view, mirrored to overlay the front, flips with
+    it), the channels of :data:`MIRROR_NEGATED` change sign and the part segmentation swaps its
+    left and right parts; masks, depths and ``side`` stay. The operation is its own inverse.
+
+    Args:
+        a: ``(C, H, W)`` in the layout ``names`` (one of the ``*_NAMES`` tuples of this module).
+    """
+    a = np.asarray(a, np.float32)
+    if a.shape[0] != len(names):
+        raise ValueError(f"mirror_channels: {a.shape[0]} channels for a layout of {len(names)}")
+    out = a[..., ::-1].copy()
+    for k, name in enumerate(names):
+        if name in MIRROR_NEGATED:
+            out[k] = -out[k]
+        elif name.startswith("parts_"):
+            ids = np.clip(np.rint(out[k] * NUM_PARTS).astype(np.int64), 0, NUM_PARTS)
+            out[k] = PART_MIRROR[ids].astype(np.float32) / np.float32(NUM_PARTS)
+    return out
+
+
 MAPPING_CHANNEL_WEIGHTS = (4.0, 4.0, 1.0, 1.0)
 """Loss weights of ``(u, v, side, depth)``: a UV cell of a 64^2 map is 0.03 pattern units wide, so
 ``(u, v)`` errors count more than those of the encoded depth (1 cm = 0.05 units)."""

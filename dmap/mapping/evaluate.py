@@ -26,7 +26,7 @@ import numpy as np
 
 from dmap.diffusion.denoiser import Denoiser
 from dmap.mapping import conditions as C
-from dmap.mapping.predict import body_order_projection, run_network
+from dmap.mapping.predict import body_order_projection, run_mirror_averaged
 from dmap.mapping.settings import MappingSettings, SamplingSettings
 from dmap.types import CATEGORIES
 
@@ -41,8 +41,11 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 
 def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser | None,
                   mapping_net: Denoiser | None, mapping: MappingSettings | None = None,
-                  sampling: SamplingSettings | None = None) -> dict[str, float]:
-    """Metrics of one stored view (``ViewDataset.raw``); ``None`` networks use the truth for that stage."""
+                  sampling: SamplingSettings | None = None, mirror_average: bool = True) -> dict[str, float]:
+    """Metrics of one stored view (``ViewDataset.raw``); ``None`` networks use the truth for that stage.
+
+    ``mirror_average`` is the back-normal model's (``dmap.mapping.predict``); the mapping model's is
+    ``mapping.mirror_average``. The garment depths are the network's (no fusion with the normals)."""
     mapping = mapping or MappingSettings()
     m_f, m_b = view["mask"]
     n_f, n_b = view["normals"]
@@ -51,7 +54,9 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser
     out: dict[str, float] = {}
     if back_net is not None:
         cond, _ = C.back_normal_conditions(n_f, m_f, parts[0], bd[0], parts[1], bd[1], ref)
-        nb_pred, mb_pred = C.decode_back_normals(run_network(back_net, cond, category, sampling))
+        nb_pred, mb_pred = C.decode_back_normals(run_mirror_averaged(
+            back_net, cond, category, C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES, sampling,
+            mirror_average=mirror_average))
         both = mb_pred & m_b
         if both.any():
             cos = np.clip((nb_pred * n_b).sum(0)[both], -1.0, 1.0)
@@ -63,9 +68,10 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser
         nb_pred, mb_pred = n_b, m_b
     if mapping_net is not None:
         cond, _ = C.mapping_conditions(n_f, m_f, nb_pred, mb_pred, parts[0], bd[0], parts[1], bd[1], ref)
-        project = body_order_projection(cond, mapping.body_gap) if mapping.body_order else None
-        pred = C.decode_mapping(run_network(mapping_net, cond, category, mapping.sampling, project),
-                                m_f, mb_pred, ref)
+        project_for = (lambda c: body_order_projection(c, mapping.body_gap)) if mapping.body_order else None
+        pred = C.decode_mapping(run_mirror_averaged(mapping_net, cond, category, C.MAPPING_COND_NAMES,
+                                                    C.MAPPING_TARGET_NAMES, mapping.sampling, project_for,
+                                                    mapping.mirror_average), m_f, mb_pred, ref)
         uv_err, side_ok, d_err, offsets, shape_err = [], [], [], [], []
         for k, view_name in enumerate(("front", "back")):
             true_m = view["mask"][k]
@@ -91,7 +97,8 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser
 
 def evaluate_views(dataset: Any, back_net: Denoiser | None, mapping_net: Denoiser | None,
                    mapping: MappingSettings | None = None, sampling: SamplingSettings | None = None,
-                   progress: bool = True, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+                   progress: bool = True, mirror_average: bool = True,
+                   log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Per-view and per-category metrics over a :class:`dmap.mapping.views.ViewDataset`.
 
     Returns:
@@ -103,7 +110,7 @@ def evaluate_views(dataset: Any, back_net: Denoiser | None, mapping_net: Denoise
     rows = []
     for i in tqdm(range(len(dataset)), disable=not progress, desc="image models"):
         cat = CATEGORIES[int(dataset.category[i])]
-        m = evaluate_view(dataset.raw(i), cat, back_net, mapping_net, mapping, sampling)
+        m = evaluate_view(dataset.raw(i), cat, back_net, mapping_net, mapping, sampling, mirror_average)
         rows.append({"name": dataset.names[i], "category": cat, **m})
     per_cat, counts = {}, {}
     for cat in CATEGORIES:

@@ -9,6 +9,13 @@ Body order (the mapping model): a visible garment pixel lies in front of the bod
 axis, so ``D^g <= D^b - gap`` wherever the body renders (both views, each depth measured from its
 own camera plane). :class:`MappingSettings.body_order` enforces it on the prediction (for the
 diffusion variant on ``x_0`` at every step, so the remaining steps stay consistent with it).
+
+Mirror averaging (``mirror_average``, on by default, off in ``experiment=paper``): the network also
+sees the scene mirrored left to right (:func:`dmap.mapping.conditions.mirror_channels`), and its
+prediction, mirrored back, is averaged with the first. The mirrored scene is as likely as the
+scene itself (bodies, poses and patterns are symmetric), so the two are two estimates of the same
+maps; on the validation views the average lowers the garment-depth error by 3-5 % in every
+category (docs/mapping.md). It costs one more network pass per model.
 """
 
 from __future__ import annotations
@@ -25,7 +32,8 @@ from dmap.mapping import conditions as C
 from dmap.mapping.settings import MappingSettings, SamplingSettings
 from dmap.types import BodyEstimate, MappingOutput, NormalMaps, category_index
 
-__all__ = ["check_image_size", "run_network", "predict_back_normals", "body_order_projection", "predict_mapping"]
+__all__ = ["check_image_size", "run_network", "run_mirror_averaged", "predict_back_normals", "body_order_projection",
+           "predict_mapping"]
 
 
 X0_RANGE = 3.0
@@ -83,14 +91,37 @@ def run_network(net: Denoiser, cond: np.ndarray, category: str,
     return x[0].detach().cpu().numpy().astype(np.float32)
 
 
+def run_mirror_averaged(net: Denoiser, cond: np.ndarray, category: str, cond_names: tuple[str, ...],
+                        out_names: tuple[str, ...], sampling: SamplingSettings | None = None,
+                        project_for: Any = None, mirror_average: bool = True) -> np.ndarray:
+    """:func:`run_network`, averaged with the mirrored scene's prediction mirrored back.
+
+    Args:
+        cond_names, out_names: channel layouts of ``cond`` and of the output (``dmap.mapping.conditions``).
+        project_for: optional ``cond -> project`` (the constraint of that view of the scene, e.g.
+            :func:`body_order_projection`), built for each of the two conditions.
+        mirror_average: ``False``: one pass, as :func:`run_network`.
+    """
+    def one(c: np.ndarray) -> np.ndarray:
+        return run_network(net, c, category, sampling, None if project_for is None else project_for(c))
+
+    x = one(cond)
+    if not mirror_average:
+        return x
+    mirrored = one(C.mirror_channels(cond, cond_names))
+    return (0.5 * (x + C.mirror_channels(mirrored, out_names))).astype(np.float32)
+
+
 def predict_back_normals(net: Denoiser, normals: NormalMaps, body: BodyEstimate, category: str,
-                         sampling: SamplingSettings | None = None) -> NormalMaps:
-    """N_B and the back garment mask from N_F, S and D^b (paper Sec. 4.1)."""
+                         sampling: SamplingSettings | None = None, mirror_average: bool = True) -> NormalMaps:
+    """N_B and the back garment mask from N_F, S and D^b (paper Sec. 4.1); ``mirror_average``: see
+    the module docstring."""
     check_image_size(net, tuple(np.asarray(normals.front_mask).shape), "back-normal")
     cond, _ = C.back_normal_conditions(np.asarray(normals.front), np.asarray(normals.front_mask),
                                        np.asarray(body.part_seg_front), np.asarray(body.depth_front),
                                        np.asarray(body.part_seg_back), np.asarray(body.depth_back))
-    pred = run_network(net, cond, category, sampling)
+    pred = run_mirror_averaged(net, cond, category, C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES,
+                               sampling, mirror_average=mirror_average)
     back, back_mask = C.decode_back_normals(pred)
     return replace(normals, back=back, back_mask=back_mask)
 
@@ -125,8 +156,9 @@ def predict_mapping(net: Denoiser, normals: NormalMaps, body: BodyEstimate, cate
     cond, ref = C.mapping_conditions(np.asarray(normals.front), mf, np.asarray(normals.back), mb,
                                      np.asarray(body.part_seg_front), np.asarray(body.depth_front),
                                      np.asarray(body.part_seg_back), np.asarray(body.depth_back))
-    project = body_order_projection(cond, s.body_gap) if s.body_order else None
-    pred = run_network(net, cond, category, s.sampling, project)
+    project_for = (lambda c: body_order_projection(c, s.body_gap)) if s.body_order else None
+    pred = run_mirror_averaged(net, cond, category, C.MAPPING_COND_NAMES, C.MAPPING_TARGET_NAMES, s.sampling,
+                               project_for, s.mirror_average)
     out = C.decode_mapping(pred, mf, mb, ref)
     if s.normal_fusion.enabled:
         out = _fuse_with_normals(out, normals, body, s)

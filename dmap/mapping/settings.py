@@ -62,12 +62,15 @@ class MappingSettings:
         sampling: diffusion sampling settings.
         normal_fusion: refine the garment depths with the normal maps (``dmap.mapping.depth_fusion``;
             on by default, off in ``experiment=paper``: the paper's D^g).
+        mirror_average: average the network's prediction with that of the scene mirrored left to
+            right (``dmap.mapping.predict``; on by default, off in ``experiment=paper``).
     """
 
     body_order: bool = True
     body_gap: float = 0.0
     sampling: SamplingSettings = field(default_factory=SamplingSettings)
     normal_fusion: NormalFusionSettings = field(default_factory=NormalFusionSettings)
+    mirror_average: bool = True
 
     def __post_init__(self) -> None:
         self.sampling = nested(SamplingSettings, self.sampling)

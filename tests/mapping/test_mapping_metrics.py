@@ -24,7 +24,7 @@ def test_a_constant_depth_offset_is_all_offset_and_a_relief_error_none(monkeypat
     for name, (front, back) in cases.items():
         pred = {"coords_front": np.zeros((3, h, w), np.float32), "coords_back": np.zeros((3, h, w), np.float32),
                 "depth_front": front, "depth_back": back}
-        monkeypatch.setattr(E, "run_network", lambda *a, **k: None)
+        monkeypatch.setattr(E, "run_mirror_averaged", lambda *a, **k: None)
         monkeypatch.setattr(E.C, "decode_mapping", lambda *a, _p=pred: _p)
         out = E.evaluate_view(view, "skirt", None, object())
         if name == "offset":
