@@ -1,7 +1,8 @@
 """Latency of the image models, torch against onnxruntime, at the default resolution and steps.
 
 Run ``python benchmarks/image_models.py [--repeats 5] [--threads 2]``. Times, per model, one
-regression pass (the shipped networks) and a diffusion model of the same size sampled with the
+regression pass (the shipped networks), the pipeline's default of two regression passes averaged
+(the scene and its mirror, ``mirror_average``, onnxruntime), and a diffusion model of the same size sampled with the
 default DDIM step count (untrained weights: latency only), in torch and in onnxruntime on the same
 inputs, and prints the largest torch/onnxruntime difference on the shipped example's conditions.
 Record results in ``docs/benchmarks.md`` with the machine.
@@ -46,7 +47,7 @@ def main() -> None:
     from dmap.mapping import conditions as C
     from dmap.mapping.checkpoint import load_image_network, resolve_weights
     from dmap.mapping.onnx_network import OnnxImageNetwork
-    from dmap.mapping.predict import run_network
+    from dmap.mapping.predict import run_mirror_averaged, run_network
     from dmap.mapping.settings import SamplingSettings
 
     rows = {}
@@ -64,6 +65,9 @@ def main() -> None:
         row = {"regression_torch_s": _time(lambda: run_network(torch_net, cond, "skirt"), args.repeats),
                "regression_onnx_s": _time(lambda: run_network(onnx_net, cond, "skirt"), args.repeats),
                "max_abs_diff": float(np.abs(a - b).max())}
+        names = {"back_normals": (C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES),
+                 "mapping": (C.MAPPING_COND_NAMES, C.MAPPING_TARGET_NAMES)}[sub]
+        row["mirror_averaged_onnx_s"] = _time(lambda: run_mirror_averaged(onnx_net, cond, "skirt", *names), args.repeats)
         cfg = torch_net.model.config
         from dataclasses import replace
 
@@ -77,7 +81,8 @@ def main() -> None:
         rows[sub] = row
         print(sub, json.dumps(row), flush=True)
     total = {k: rows["back_normals"][k] + rows["mapping"][k] for k in
-             ("regression_torch_s", "regression_onnx_s", "diffusion_torch_s", "diffusion_onnx_s")}
+             ("regression_torch_s", "regression_onnx_s", "mirror_averaged_onnx_s", "diffusion_torch_s",
+              "diffusion_onnx_s")}
     print("both models per image:", json.dumps(total))
 
 

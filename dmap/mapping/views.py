@@ -203,6 +203,10 @@ class Augmentation:
         body_shift_px: the body renders (S, D^b) are shifted by up to this many pixels.
         body_depth_offset: std (metres) of an offset added to the encoded body depths.
         mask_jitter: probability of eroding or dilating the condition masks by one pixel.
+        mirror: probability of mirroring the whole sample left to right, conditions and target
+            (``dmap.mapping.conditions.mirror_channels``; the loss weights are flipped only). Off by
+            default (the shipped bundles were trained without it); the pipeline's
+            ``mirror_average`` uses the same symmetry at inference.
     """
 
     normal_noise: float = 0.1
@@ -211,6 +215,7 @@ class Augmentation:
     body_shift_px: int = 2
     body_depth_offset: float = 0.01
     mask_jitter: float = 0.3
+    mirror: float = 0.0
 
 
 def _smooth_field(rng: np.random.Generator, shape: tuple[int, int], std: float) -> np.ndarray:
@@ -364,4 +369,9 @@ class ViewDataset:
             x0 = C.mapping_target(v["coords"][0], enc(v["garment_depth"][0]), m_f,
                                   v["coords"][1], enc(v["garment_depth"][1]), m_b, ref)
             loss_mask = C.mapping_loss_mask(m_f, m_b)
+        if aug is not None and aug.mirror > 0 and rng.random() < aug.mirror:
+            names = ((C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES) if self.model == "back_normals" else
+                     (C.MAPPING_COND_NAMES, C.MAPPING_TARGET_NAMES))
+            cond, x0 = C.mirror_channels(cond, names[0]), C.mirror_channels(x0, names[1])
+            loss_mask = np.ascontiguousarray(loss_mask[..., ::-1])
         return {"x0": x0, "cond": cond, "category": int(self.category[i]), "loss_mask": loss_mask}

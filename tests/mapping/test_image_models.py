@@ -76,6 +76,19 @@ def test_view_items_and_augmentation(view_cache):
     assert set(np.unique(bn["x0"][3])) <= {-1.0, 1.0}
 
 
+def test_mirror_augmentation_mirrors_conditions_target_and_weights_together(view_cache):
+    from dmap.mapping.views import Augmentation, ViewDataset
+
+    off = dict(normal_noise=0, normal_smooth_noise=0, back_normal_noise=0, body_shift_px=0, body_depth_offset=0,
+               mask_jitter=0)
+    plain = ViewDataset(view_cache, "mapping", augmentation=Augmentation(**off), seed=1)[0]
+    mirrored = ViewDataset(view_cache, "mapping", augmentation=Augmentation(**off, mirror=1.0), seed=1)[0]
+    assert np.allclose(mirrored["cond"], C.mirror_channels(plain["cond"], C.MAPPING_COND_NAMES))
+    assert np.allclose(mirrored["x0"], C.mirror_channels(plain["x0"], C.MAPPING_TARGET_NAMES))
+    assert np.array_equal(mirrored["loss_mask"], plain["loss_mask"][..., ::-1])  # weights stay positive
+    assert (mirrored["loss_mask"] >= 0).all()
+
+
 def test_training_resumes_and_lowers_the_loss(view_cache, tmp_path):
     import json
 
