@@ -6,7 +6,8 @@ Each configuration below is evaluated with ``dmap-evaluate`` (same configs as
 The tables are regenerated; a hand-written section of an existing file, from its
 "## Reading these numbers" heading on, is kept as it is (update its numbers by hand).
 ``--work DIR`` keeps every row's evaluation and reuses the finished ones, so an interrupted run
-resumes row by row. ``--only TEXT`` (repeatable) re-evaluates only the rows whose title contains one of the texts and
+resumes row by row; a finished one whose run key is not the one its configuration composes today
+(a changed default) is moved aside to ``<category>.<old key>`` and evaluated again. ``--only TEXT`` (repeatable) re-evaluates only the rows whose title contains one of the texts and
 copies every other table from the existing file (a row it does not have yet is evaluated); the
 header then names the rows of the last run.
 """
@@ -184,7 +185,8 @@ def main() -> None:
     parser.add_argument("--work", default=None, metavar="DIR",
                         help="keep each row's dmap-evaluate output in DIR/<row key>/ and reuse a finished "
                              "one (an interrupted run resumes row by row; the key hashes the row's "
-                             "title, overrides, data, split, sample count and the shipped bundles' names)")
+                             "title, overrides, data, split, sample count and the shipped bundles' names; "
+                             "a folder of another run key than today's configuration is moved aside)")
     parser.add_argument("--only", action="append", default=[], metavar="TEXT",
                         help="re-evaluate only rows whose title contains TEXT (repeatable); keep the others")
     args = parser.parse_args()
@@ -204,14 +206,14 @@ def main() -> None:
     def evaluate_part(part: tuple[str, list[str], str, Path]) -> str | None:
         """One category of one row into ``folder`` (reused when finished); the failure reason or None."""
         title, overrides, category, folder = part
-        stale = (folder / "results.json").is_file()
-        if stale and stored_key(folder) == keys[title]:
-            return None
+        if (folder / "results.json").is_file():
+            old_key = stored_key(folder)
+            if old_key == keys[title]:
+                return None
+            set_aside(folder, old_key)  # another configuration's results (a changed default): kept, run again
         folder.mkdir(parents=True, exist_ok=True)
         cmd = [exe, "--data", args.data, "--split", args.split, "--out", str(folder), "--title", title,
                "--categories", category]
-        if stale:  # another configuration's results (a changed default): discarded, evaluated again
-            overrides = [*overrides, "overwrite=true"]
         if k := samples_per_category(title, args):
             cmd += ["--per-category", str(k)]
         env = dict(os.environ, OMP_NUM_THREADS="1") if args.jobs > 1 else None  # one core per job
@@ -439,6 +441,19 @@ def current_key(overrides: list[str], args: argparse.Namespace) -> str:
     from dmap.evaluation.runkey import run_key
 
     return run_key(compose("evaluate", [f"data={args.data}", *overrides])).digest
+
+
+def set_aside(folder: Path, key: str | None) -> Path:
+    """Move a category folder that holds another configuration's results to ``<name>.<key[:12]>``
+    beside it (replacing an earlier one of that key), so that a comparison with the run before
+    (``examples/compare_runs.py``) stays possible."""
+    import shutil
+
+    target = folder.with_name(f"{folder.name}.{(key or 'unkeyed')[:12]}")
+    if target.exists():
+        shutil.rmtree(target)
+    folder.rename(target)
+    return target
 
 
 def stored_key(folder: Path) -> str | None:

@@ -215,6 +215,11 @@ def test_make_results_keys_a_row_by_its_composed_settings(tmp_path):
     assert learned != script.current_key(["experiment=no_refine", "mapping_model.inference.mirror_average=false"], args)
     oracle = ["back_normal_model=oracle", "mapping_model=oracle"]
     assert script.current_key(oracle, args) != learned
+    folder = tmp_path / "row" / "skirt"
+    folder.mkdir(parents=True)
+    (folder / "results.json").write_text('{"run_key": "0123456789abcdef"}')
+    kept = script.set_aside(folder, script.stored_key(folder))
+    assert not folder.exists() and kept.name == "skirt.0123456789ab" and (kept / "results.json").is_file()
 
 
 def test_make_results_runs_the_costly_rows_on_fewer_garments_and_pairs_them(tmp_path):
