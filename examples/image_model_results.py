@@ -84,7 +84,8 @@ def main() -> None:
     print(table(result, title))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps({"title": title, "split": args.split, **result}, indent=1))
+        Path(args.out).write_text(json.dumps({"title": title, "split": args.split, "mirror_average": mirror, **result},
+                                             indent=1))
     if args.record_in:
         record_metrics(Path(args.record_in), args.split, result, mirror)
 

@@ -333,8 +333,14 @@ def image_model_sections(args: argparse.Namespace) -> str:
                 parts.append(f"### {title}\n\nSkipped: `{reason}`\n")
                 continue
         result = json.loads(path.read_text())
-        parts.append(table(result, title) + f"\n`{spelled}`\n")
+        note = "" if result.get("mirror_average", False) or "--no-mirror" in options else ONE_PASS_NOTE
+        parts.append(table(result, title) + note + f"\n`{spelled}`\n")
     return "\n".join(parts)
+
+
+ONE_PASS_NOTE = ("\nMeasured with one pass per model (a file written before the mirror average, which does not "
+                 "record it); `--only` with its title measures it again.\n")
+"""The line under an image-model table whose JSON does not say it was mirror-averaged."""
 
 
 CATEGORIES = ("skirt", "trousers", "shirt", "open_shirt")
