@@ -14,7 +14,7 @@ Mirror averaging (``mirror_average``, on by default, off in ``experiment=paper``
 sees the scene mirrored left to right (:func:`dmap.mapping.conditions.mirror_channels`), and its
 prediction, mirrored back, is averaged with the first. The mirrored scene is as likely as the
 scene itself (bodies, poses and patterns are symmetric), so the two are two estimates of the same
-maps; on the validation views the average lowers the garment-depth error by 3-5 % in every
+maps; on the validation views the average lowers the garment-depth error by 3-6 % in every
 category (docs/mapping.md). It costs one more network pass per model.
 """
 
