@@ -65,9 +65,8 @@ def main() -> None:
         row = {"regression_torch_s": _time(lambda: run_network(torch_net, cond, "skirt"), args.repeats),
                "regression_onnx_s": _time(lambda: run_network(onnx_net, cond, "skirt"), args.repeats),
                "max_abs_diff": float(np.abs(a - b).max())}
-        names = {"back_normals": (C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES),
-                 "mapping": (C.MAPPING_COND_NAMES, C.MAPPING_TARGET_NAMES)}[sub]
-        row["mirror_averaged_onnx_s"] = _time(lambda: run_mirror_averaged(onnx_net, cond, "skirt", *names), args.repeats)
+        row["mirror_averaged_onnx_s"] = _time(lambda: run_mirror_averaged(onnx_net, cond, "skirt", *C.LAYOUTS[sub]),
+                                              args.repeats)
         cfg = torch_net.model.config
         from dataclasses import replace
 

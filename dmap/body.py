@@ -54,6 +54,15 @@ PART_NAMES: tuple[str, ...] = (
 )
 """Body parts of the segmentation S_F, S_B; part id ``k`` (1-based) is ``PART_NAMES[k - 1]``."""
 
+def flip_permutation(names: Sequence[str]) -> np.ndarray:
+    """Index of each name's mirror image (``left`` <-> ``right`` in the name; others map to
+    themselves): body parts, keypoints."""
+    def mirror(n: str) -> str:
+        return n.replace("left", "\0").replace("right", "left").replace("\0", "right")
+
+    return np.asarray([list(names).index(mirror(n)) if mirror(n) in names else i for i, n in enumerate(names)])
+
+
 SHAPE_NAMES: tuple[str, ...] = ("gender", "age", "muscle", "weight", "height", "proportions")
 """anny phenotype parameters that make up a :class:`BodyShape` (each in [0, 1])."""
 

@@ -246,7 +246,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.work) if args.work else Path(tmp)
         parts, rows = [], []
-        keys = {title: current_key(overrides, args) for title, overrides in CONFIGS}  # Hydra: not in threads
+        keys = {title: current_key(overrides, args) for title, overrides in CONFIGS if title not in PRIOR_OF}
+        # composed before the pool: Hydra is not thread-safe
         keys.update({title: keys[source] for title, source in PRIOR_OF.items()})
         for title, overrides in CONFIGS:
             if title in PRIOR_OF:  # read from the source row's runs, evaluated with it

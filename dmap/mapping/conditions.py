@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dmap.body import PART_NAMES, flip_permutation
 from dmap.errors import InputError
 
 NUM_PARTS = 15
@@ -42,6 +43,9 @@ BACK_NORMAL_TARGET_NAMES = ("nb_x", "nb_y", "nb_z", "mask_b")
 MAPPING_COND_NAMES = ("nf_x", "nf_y", "nf_z", "mask_f", "parts_f", "body_depth_f",
                       "nb_x", "nb_y", "nb_z", "mask_b", "parts_b", "body_depth_b")
 MAPPING_TARGET_NAMES = ("u_f", "v_f", "side_f", "depth_f", "u_b", "v_b", "side_b", "depth_b")
+LAYOUTS = {"back_normals": (BACK_NORMAL_COND_NAMES, BACK_NORMAL_TARGET_NAMES),
+           "mapping": (MAPPING_COND_NAMES, MAPPING_TARGET_NAMES)}
+"""``(condition names, output names)`` of each image model."""
 
 
 @dataclass(frozen=True)
@@ -166,18 +170,7 @@ normals' x components, and ``u``, which grows with world +x on panels symmetric 
 (docs/conventions.md; the synthetic world's patterns are)."""
 
 
-def _part_mirror() -> np.ndarray:
-    from dmap.body import PART_NAMES
-
-    table = np.arange(len(PART_NAMES) + 1)
-    for k, name in enumerate(PART_NAMES):
-        for a, b in (("_left", "_right"), ("_right", "_left")):
-            if name.endswith(a):
-                table[k + 1] = PART_NAMES.index(name[: -len(a)] + b) + 1
-    return table
-
-
-PART_MIRROR = _part_mirror()
+PART_MIRROR = np.concatenate([[0], flip_permutation(PART_NAMES) + 1])
 """``PART_MIRROR[id]``: the part id of the mirrored body (left and right swapped, 0 kept)."""
 
 

@@ -55,7 +55,7 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser
     if back_net is not None:
         cond, _ = C.back_normal_conditions(n_f, m_f, parts[0], bd[0], parts[1], bd[1], ref)
         nb_pred, mb_pred = C.decode_back_normals(run_mirror_averaged(
-            back_net, cond, category, C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES, sampling,
+            back_net, cond, category, *C.LAYOUTS["back_normals"], sampling,
             mirror_average=mirror_average))
         both = mb_pred & m_b
         if both.any():
@@ -69,9 +69,9 @@ def evaluate_view(view: dict[str, np.ndarray], category: str, back_net: Denoiser
     if mapping_net is not None:
         cond, _ = C.mapping_conditions(n_f, m_f, nb_pred, mb_pred, parts[0], bd[0], parts[1], bd[1], ref)
         project_for = (lambda c: body_order_projection(c, mapping.body_gap)) if mapping.body_order else None
-        pred = C.decode_mapping(run_mirror_averaged(mapping_net, cond, category, C.MAPPING_COND_NAMES,
-                                                    C.MAPPING_TARGET_NAMES, mapping.sampling, project_for,
-                                                    mapping.mirror_average), m_f, mb_pred, ref)
+        raw = run_mirror_averaged(mapping_net, cond, category, *C.LAYOUTS["mapping"], mapping.sampling, project_for,
+                                  mapping.mirror_average)
+        pred = C.decode_mapping(raw, m_f, mb_pred, ref)
         uv_err, side_ok, d_err, offsets, shape_err = [], [], [], [], []
         for k, view_name in enumerate(("front", "back")):
             true_m = view["mask"][k]

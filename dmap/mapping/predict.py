@@ -120,7 +120,7 @@ def predict_back_normals(net: Denoiser, normals: NormalMaps, body: BodyEstimate,
     cond, _ = C.back_normal_conditions(np.asarray(normals.front), np.asarray(normals.front_mask),
                                        np.asarray(body.part_seg_front), np.asarray(body.depth_front),
                                        np.asarray(body.part_seg_back), np.asarray(body.depth_back))
-    pred = run_mirror_averaged(net, cond, category, C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES,
+    pred = run_mirror_averaged(net, cond, category, *C.LAYOUTS["back_normals"],
                                sampling, mirror_average=mirror_average)
     back, back_mask = C.decode_back_normals(pred)
     return replace(normals, back=back, back_mask=back_mask)
@@ -157,7 +157,7 @@ def predict_mapping(net: Denoiser, normals: NormalMaps, body: BodyEstimate, cate
                                      np.asarray(body.part_seg_front), np.asarray(body.depth_front),
                                      np.asarray(body.part_seg_back), np.asarray(body.depth_back))
     project_for = (lambda c: body_order_projection(c, s.body_gap)) if s.body_order else None
-    pred = run_mirror_averaged(net, cond, category, C.MAPPING_COND_NAMES, C.MAPPING_TARGET_NAMES, s.sampling,
+    pred = run_mirror_averaged(net, cond, category, *C.LAYOUTS["mapping"], s.sampling,
                                project_for, s.mirror_average)
     out = C.decode_mapping(pred, mf, mb, ref)
     if s.normal_fusion.enabled:

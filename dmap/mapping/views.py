@@ -370,8 +370,7 @@ class ViewDataset:
                                   v["coords"][1], enc(v["garment_depth"][1]), m_b, ref)
             loss_mask = C.mapping_loss_mask(m_f, m_b)
         if aug is not None and aug.mirror > 0 and rng.random() < aug.mirror:
-            names = ((C.BACK_NORMAL_COND_NAMES, C.BACK_NORMAL_TARGET_NAMES) if self.model == "back_normals" else
-                     (C.MAPPING_COND_NAMES, C.MAPPING_TARGET_NAMES))
-            cond, x0 = C.mirror_channels(cond, names[0]), C.mirror_channels(x0, names[1])
+            cond_names, out_names = C.LAYOUTS[self.model]
+            cond, x0 = C.mirror_channels(cond, cond_names), C.mirror_channels(x0, out_names)
             loss_mask = np.ascontiguousarray(loss_mask[..., ::-1])
         return {"x0": x0, "cond": cond, "category": int(self.category[i]), "loss_mask": loss_mask}

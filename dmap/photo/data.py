@@ -33,6 +33,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from dmap.body import flip_permutation
 from dmap.mapping.views import ViewCacheSettings, _write_npz, view_yaws
 from dmap.types import CATEGORIES
 
@@ -148,14 +149,6 @@ def map_points(A: np.ndarray, xy: np.ndarray) -> np.ndarray:
     to ``(N, 2)`` points in dmap's pixel coordinates (``docs/conventions.md``: centres at ``j + 0.5``)."""
     A = np.asarray(A, np.float64)
     return ((np.asarray(xy, np.float64) - 0.5) @ A[:2, :2].T + A[:2, 2] + 0.5).astype(np.float32)
-
-
-def flip_permutation(names: Sequence[str]) -> np.ndarray:
-    """Index of each keypoint's mirror image (``left_*`` <-> ``right_*``; others map to themselves)."""
-    def mirror(n: str) -> str:
-        return n.replace("left", "\0").replace("right", "left").replace("\0", "right")
-
-    return np.asarray([list(names).index(mirror(n)) if mirror(n) in names else i for i, n in enumerate(names)])
 
 
 @dataclass
